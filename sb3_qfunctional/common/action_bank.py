@@ -1,0 +1,103 @@
+"""
+A precomputed bank of uniformly random actions and their basis features (paper, "Sampling Q-functions
+Versus Q-functionals": one million precomputed representations).
+
+Drawing ``k`` candidates is then a row gather from the bank instead of evaluating the basis. The bank is
+sized by a memory budget: Humanoid at rank 3 has 1140 features, so a million-action bank would take 4.6 GB.
+It is derivable (random actions and a deterministic basis), so it is rebuilt when a model is loaded
+and never written to the saved zip.
+"""
+
+import torch as th
+from torch import nn
+
+from sb3_qfunctional.common.bases import ActionBasis
+
+#: The authors' bank size, used when the memory budget allows it.
+MAX_BANK_SIZE = 1_000_000
+#: Default memory budget of the bank (actions + features, float32), in MiB.
+DEFAULT_BANK_MEMORY_MB = 256.0
+# Features are computed this many actions at a time while the bank is built.
+_BUILD_CHUNK = 65_536
+
+
+def bytes_per_bank_entry(basis: ActionBasis) -> int:
+    """Memory of one bank entry: the action and its features, in float32."""
+    return 4 * (basis.action_dim + basis.n_features)
+
+
+def resolve_bank_size(basis: ActionBasis, bank_size: int | None, bank_memory_mb: float, min_size: int) -> int:
+    """
+    Decide how many actions the bank holds, failing early (before anything is allocated) when the
+    request cannot be met.
+
+    :param basis: the action basis whose features the bank stores
+    :param bank_size: requested number of actions, or ``None`` for as many as the budget allows,
+        up to ``MAX_BANK_SIZE``
+    :param bank_memory_mb: memory budget in MiB
+    :param min_size: the bank must hold at least this many actions (the largest number of candidates drawn at once)
+    :return: the bank size
+    """
+    if not bank_memory_mb > 0:
+        raise ValueError(f"bank_memory_mb must be positive, got {bank_memory_mb!r}")
+    entry = bytes_per_bank_entry(basis)
+    fits = int(bank_memory_mb * 2**20 // entry)
+    if bank_size is None:
+        size = min(MAX_BANK_SIZE, fits)
+    else:
+        if isinstance(bank_size, bool) or not isinstance(bank_size, int) or bank_size < 1:
+            raise ValueError(f"bank_size must be a positive integer or None, got {bank_size!r}")
+        if bank_size > fits:
+            raise ValueError(
+                f"A bank of {bank_size} actions with {basis.n_features} features each needs "
+                f"{bank_size * entry / 2**20:.1f} MiB, more than bank_memory_mb={bank_memory_mb}: "
+                "lower bank_size or raise bank_memory_mb"
+            )
+        size = bank_size
+    if size < min_size:
+        raise ValueError(
+            f"The action bank must hold at least {min_size} actions (the number of samples drawn at once), but "
+            f"{type(basis).__name__}(rank={basis.rank}) has {basis.n_features} features per action and only "
+            f"{min(size, fits)} fit in bank_memory_mb={bank_memory_mb} MiB{'' if bank_size is None else f' (bank_size={bank_size})'}: "
+            "raise bank_memory_mb, lower the rank, or draw fewer samples"
+        )
+    return size
+
+
+class ActionBank(nn.Module):
+    """
+    Uniform random actions in ``[-1, 1]^d`` with their features, held as non-persistent buffers:
+    they move with ``.to(device)`` and are left out of ``state_dict()``.
+
+    :param basis: the action basis
+    :param size: number of actions (see ``resolve_bank_size``)
+    """
+
+    actions: th.Tensor
+    features: th.Tensor
+
+    def __init__(self, basis: ActionBasis, size: int):
+        super().__init__()
+        self.size = size
+        device = basis.scale.device
+        actions = th.rand(size, basis.action_dim, device=device) * 2 - 1  # [size, d]
+        features = th.empty(size, basis.n_features, device=device)  # [size, F]
+        with th.no_grad():
+            for start in range(0, size, _BUILD_CHUNK):
+                features[start : start + _BUILD_CHUNK] = basis(actions[start : start + _BUILD_CHUNK])
+        self.register_buffer("actions", actions, persistent=False)
+        self.register_buffer("features", features, persistent=False)
+
+    def sample(self, n_samples: int) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Draw ``n_samples`` entries uniformly, with replacement, from the torch global generator
+        (seeded by SB3's ``set_random_seed``).
+
+        :param n_samples: number of candidates
+        :return: actions ``[n_samples, d]`` and their features ``[n_samples, F]``
+        """
+        indices = th.randint(self.size, (n_samples,), device=self.actions.device)
+        return self.actions[indices], self.features[indices]
+
+    def extra_repr(self) -> str:
+        return f"size={self.size}"

@@ -1,0 +1,431 @@
+"""
+The Q-functional policy: observations -> features -> basis coefficients, and the one place where
+coefficients meet basis features (paper Eqs. 3-5, Algorithm 1).
+
+Shapes to keep in view::
+
+    obs [B, ...] --features extractor--> [B, features_dim] --MLP per critic--> coefficients [n_critics, B, F]
+    candidates [K, d] --basis--> features [K, F]          (or a row gather from the precomputed bank)
+    Q = coefficients @ features.T                          -> [n_critics, B, K]   (one GEMM, K shared by the batch)
+"""
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel, BasePolicy
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    NatureCNN,
+    create_mlp,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_qfunctional.common.action_bank import DEFAULT_BANK_MEMORY_MB, ActionBank, resolve_bank_size
+from sb3_qfunctional.common.bases import ActionBasis, make_basis
+from sb3_qfunctional.common.selection import greedy_index
+
+DEFAULT_BASIS = "legendre"
+DEFAULT_RANK = 3
+DEFAULT_SCALE_POWER = 2.0
+
+
+def check_positive_int(name: str, value: Any) -> int:
+    """Return ``value`` if it is a positive integer (numpy integers included), else raise a ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def build_basis(basis: str | ActionBasis, action_dim: int, rank: int, scale_power: float | None) -> ActionBasis:
+    """
+    The basis of a policy, from the policy keyword arguments.
+
+    :param basis: a basis name or an ``ActionBasis`` instance
+    :param action_dim: dimension of the action space
+    :param rank: maximal total degree (named bases only)
+    :param scale_power: coefficient scaling exponent (named bases only; ``None`` means 2)
+    """
+    if isinstance(basis, ActionBasis) and scale_power is not None:
+        raise ValueError("scale_power only applies to a basis given by name; pass it to the basis instance instead")
+    return make_basis(basis, action_dim, rank, DEFAULT_SCALE_POWER if scale_power is None else scale_power)
+
+
+def check_policy_kwargs(action_space: spaces.Box, policy_kwargs: dict[str, Any], min_bank_size: int) -> None:
+    """
+    Validate the basis and bank settings of ``policy_kwargs`` before anything large is allocated
+    (an algorithm calls this before SB3 builds the replay buffer).
+
+    :param action_space: the (Box) action space
+    :param policy_kwargs: keyword arguments for ``QFunctionalPolicy``
+    :param min_bank_size: the largest number of candidates the algorithm draws at once
+    """
+    basis = build_basis(
+        policy_kwargs.get("basis", DEFAULT_BASIS),
+        int(np.prod(action_space.shape)),
+        policy_kwargs.get("rank", DEFAULT_RANK),
+        policy_kwargs.get("scale_power"),
+    )
+    resolve_bank_size(
+        basis,
+        policy_kwargs.get("bank_size"),
+        policy_kwargs.get("bank_memory_mb", DEFAULT_BANK_MEMORY_MB),
+        min_bank_size,
+    )
+    check_positive_int("n_critics", policy_kwargs.get("n_critics", 1))
+
+
+class CoefficientNetwork(BaseModel):
+    """
+    Maps observations to the basis coefficients of each critic: ``[n_critics, batch, n_features]``.
+
+    Each critic is its own MLP (like TD3's twin critics); they share one features extractor only when
+    ``share_features_extractor`` is set.
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param n_features: number of basis features (coefficients per critic)
+    :param net_arch: hidden layer sizes of each coefficient MLP
+    :param activation_fn: activation function of the hidden layers
+    :param n_critics: number of critics
+    :param share_features_extractor: one features extractor for all critics instead of one each
+    :param features_extractor_class: Features extractor to use
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        n_features: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+        n_critics: int,
+        share_features_extractor: bool,
+        features_extractor_class: type[BaseFeaturesExtractor],
+        features_extractor_kwargs: dict[str, Any] | None,
+        normalize_images: bool,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images=normalize_images,
+        )
+        self.n_critics = n_critics
+        self.share_features_extractor = share_features_extractor
+        n_extractors = 1 if share_features_extractor else n_critics
+        self.features_extractors = nn.ModuleList([self.make_features_extractor() for _ in range(n_extractors)])
+        features_dim = self.features_extractors[0].features_dim
+        self.coefficient_nets = nn.ModuleList(
+            [nn.Sequential(*create_mlp(features_dim, n_features, net_arch, activation_fn)) for _ in range(n_critics)]
+        )
+
+    def forward(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: a batch of observations
+        :return: coefficients ``[n_critics, batch, n_features]``
+        """
+        if self.share_features_extractor:
+            features = self.extract_features(obs, self.features_extractors[0])
+            return th.stack([net(features) for net in self.coefficient_nets])
+        return th.stack(
+            [
+                net(self.extract_features(obs, extractor))
+                for net, extractor in zip(self.coefficient_nets, self.features_extractors, strict=True)
+            ]
+        )
+
+    def critic_forward(self, obs: PyTorchObs, critic: int) -> th.Tensor:
+        """
+        The coefficients of one critic only (cheaper than ``forward`` when the others are not needed).
+
+        :return: ``[batch, n_features]``
+        """
+        extractor = self.features_extractors[0 if self.share_features_extractor else critic]
+        return self.coefficient_nets[critic](self.extract_features(obs, extractor))
+
+
+class QFunctionalPolicy(BasePolicy):
+    """
+    Policy of the Q-functional algorithms: online and target coefficient networks, the action basis,
+    the precomputed action bank and the optimizer. There is no actor: actions are the best of
+    ``n_action_samples`` sampled candidates (Eq. 6).
+
+    :param observation_space: Observation space
+    :param action_space: Action space (a bounded ``Box``)
+    :param lr_schedule: Learning rate schedule (could be constant)
+    :param basis: ``"legendre"`` (default), ``"fourier"``, ``"polynomial"``, or an ``ActionBasis`` instance
+    :param rank: maximal total degree of the basis terms (named bases only)
+    :param scale_power: each basis term is divided by ``||c||^scale_power`` (named bases only; default 2,
+        as in the authors' code)
+    :param net_arch: hidden layers of each coefficient network (default ``[256, 256]``, paper Table 2)
+    :param activation_fn: activation function (default ``nn.Tanh``, paper Table 2)
+    :param n_critics: number of coefficient networks (critics)
+    :param n_action_samples: candidates evaluated to pick an action. ``predict(deterministic=True)`` uses a
+        fixed set of this many candidates saved with the policy; otherwise a fresh draw from the bank.
+        Change it with ``set_n_action_samples``.
+    :param bank_size: actions in the precomputed bank; ``None`` for as many as ``bank_memory_mb`` allows,
+        up to one million (the authors' size)
+    :param bank_memory_mb: memory budget of the bank in MiB (a larger explicit ``bank_size`` is an error)
+    :param share_features_extractor: whether the critics share one features extractor
+    :param features_extractor_class: Features extractor to use
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0
+    :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    """
+
+    action_space: spaces.Box
+    q_net: CoefficientNetwork
+    q_net_target: CoefficientNetwork
+    deterministic_candidates: th.Tensor
+    deterministic_features: th.Tensor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        basis: str | ActionBasis = DEFAULT_BASIS,
+        rank: int = DEFAULT_RANK,
+        scale_power: float | None = None,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.Tanh,
+        n_critics: int = 1,
+        n_action_samples: int = 1000,
+        bank_size: int | None = None,
+        bank_memory_mb: float = DEFAULT_BANK_MEMORY_MB,
+        share_features_extractor: bool = False,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,  # actions live in [-1, 1]; predict() unscales them to the env bounds
+            normalize_images=normalize_images,
+        )
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(f"Q-functionals need a Box action space, got {action_space}")
+        self.action_dim = int(np.prod(action_space.shape))
+        self.basis_arg = basis
+        self.rank = rank
+        self.scale_power = scale_power
+        self.basis = build_basis(basis, self.action_dim, rank, scale_power)
+        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.n_critics = check_positive_int("n_critics", n_critics)
+        self.n_action_samples = check_positive_int("n_action_samples", n_action_samples)
+        self.bank_size = bank_size
+        self.bank_memory_mb = bank_memory_mb
+        self.share_features_extractor = share_features_extractor
+        self.bank = ActionBank(self.basis, resolve_bank_size(self.basis, bank_size, bank_memory_mb, self.n_action_samples))
+
+        # The fixed candidates of predict(deterministic=True) are saved with the policy; their features are
+        # derived, so they are recomputed after loading instead of saved.
+        self.register_buffer("deterministic_candidates", self._draw_candidates(self.n_action_samples))
+        self.register_buffer("deterministic_features", self.basis(self.deterministic_candidates), persistent=False)
+        self.register_load_state_dict_post_hook(lambda module, _keys: module._refresh_deterministic_features())
+        self._build(lr_schedule)
+
+    def _draw_candidates(self, n_samples: int) -> th.Tensor:
+        return th.rand(n_samples, self.action_dim, device=self.basis.scale.device) * 2 - 1
+
+    def _refresh_deterministic_features(self) -> None:
+        with th.no_grad():
+            self.deterministic_features = self.basis(self.deterministic_candidates)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.q_net = self.make_coefficient_network()
+        self.q_net_target = self.make_coefficient_network()
+        self.q_net_target.load_state_dict(self.q_net.state_dict())
+        self.q_net_target.set_training_mode(False)
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.q_net.parameters(),
+            lr=lr_schedule(1),
+            **self.optimizer_kwargs,
+        )
+
+    def make_coefficient_network(self) -> CoefficientNetwork:
+        return CoefficientNetwork(
+            self.observation_space,
+            self.action_space,
+            n_features=self.basis.n_features,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            n_critics=self.n_critics,
+            share_features_extractor=self.share_features_extractor,
+            features_extractor_class=self.features_extractor_class,
+            features_extractor_kwargs=self.features_extractor_kwargs,
+            normalize_images=self.normalize_images,
+        ).to(self.device)
+
+    # --- Eqs. 3-5: Q is the dot product of coefficients and basis features, in three layouts ---------------
+
+    @staticmethod
+    def evaluate_shared(coefficients: th.Tensor, features: th.Tensor) -> th.Tensor:
+        """
+        Q for one candidate set shared by the whole batch: a single GEMM.
+
+        :param coefficients: ``[..., B, F]``
+        :param features: ``[K, F]``
+        :return: ``[..., B, K]``
+        """
+        return coefficients @ features.T
+
+    @staticmethod
+    def evaluate_paired(coefficients: th.Tensor, features: th.Tensor) -> th.Tensor:
+        """
+        Q for one action per state.
+
+        :param coefficients: ``[..., B, F]``
+        :param features: ``[B, F]``
+        :return: ``[..., B]``
+        """
+        return (coefficients * features).sum(dim=-1)
+
+    @staticmethod
+    def evaluate_per_state(coefficients: th.Tensor, features: th.Tensor) -> th.Tensor:
+        """
+        Q for a separate candidate set per state (a batched matrix-vector product).
+
+        :param coefficients: ``[..., B, F]``
+        :param features: ``[B, K, F]``
+        :return: ``[..., B, K]``
+        """
+        return (features @ coefficients.unsqueeze(-1)).squeeze(-1)
+
+    def q_values(self, obs: PyTorchObs | np.ndarray | dict[str, np.ndarray], actions: th.Tensor | np.ndarray, critic: int = 0) -> th.Tensor:
+        """
+        Q-values (float32) of ``actions`` given in the policy's scaled ``[-1, 1]`` action space:
+
+        - ``[B, A]``: one action per state -> ``[B]``
+        - ``[B, K, A]``: ``K`` actions per state -> ``[B, K]``
+        - ``[K, A]`` with ``K != B``: one candidate set shared by the whole batch -> ``[B, K]``
+
+        (``[B, A]`` is ambiguous when ``K == B``; it is read as one action per state.)
+
+        :param obs: a batch of observations (tensors, or numpy arrays as given to ``predict``)
+        :param actions: the actions to evaluate
+        :param critic: which critic to use
+        """
+        if isinstance(critic, bool) or not isinstance(critic, int | np.integer) or not 0 <= critic < self.n_critics:
+            raise ValueError(f"critic must be an integer in [0, {self.n_critics}), got {critic!r}")
+        actions = th.as_tensor(actions, dtype=th.float32, device=self.device)
+        if actions.ndim not in (2, 3) or actions.shape[-1] != self.action_dim:
+            raise ValueError(
+                f"actions must have shape [B, {self.action_dim}], [B, K, {self.action_dim}] or [K, {self.action_dim}], "
+                f"got {tuple(actions.shape)}"
+            )
+        if not isinstance(obs, th.Tensor | dict) or (isinstance(obs, dict) and not all(isinstance(v, th.Tensor) for v in obs.values())):
+            obs, _ = self.obs_to_tensor(obs)  # type: ignore[arg-type]
+        coefficients = self.q_net.critic_forward(obs, critic)  # [B, F]
+        batch_size = coefficients.shape[0]
+        features = self.basis(actions)
+        if actions.ndim == 3:
+            if actions.shape[0] != batch_size:
+                raise ValueError(f"actions of shape [B, K, A] must have B={batch_size} (the observation batch), got {actions.shape[0]}")
+            return self.evaluate_per_state(coefficients, features)
+        if actions.shape[0] == batch_size:
+            return self.evaluate_paired(coefficients, features)
+        return self.evaluate_shared(coefficients, features)
+
+    # --- Acting (Eq. 6: the best of n_action_samples candidates) ---------------------------------------------
+
+    def sample_candidates(self, n_samples: int) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Draw a shared candidate set from the precomputed bank.
+
+        :return: actions ``[n_samples, d]`` in ``[-1, 1]`` and their features ``[n_samples, F]``
+        """
+        return self.bank.sample(n_samples)
+
+    def set_n_action_samples(self, n_action_samples: int) -> None:
+        """
+        Change how many candidates are evaluated to act, redrawing the fixed deterministic candidate set
+        (e.g. to sweep the number of samples at evaluation time, paper Figure 6).
+        """
+        self.n_action_samples = check_positive_int("n_action_samples", n_action_samples)
+        self.deterministic_candidates = self._draw_candidates(self.n_action_samples)
+        self._refresh_deterministic_features()
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """
+        Greedy action over the candidates, for the mean of the critics (the mean of their Q is the Q of their
+        mean coefficients, so this costs one GEMM whatever the number of critics).
+
+        :return: actions ``[B, d]`` in ``[-1, 1]``
+        """
+        if deterministic:
+            candidates, features = self.deterministic_candidates, self.deterministic_features
+        else:
+            candidates, features = self.sample_candidates(self.n_action_samples)
+        coefficients = self.q_net(observation).mean(dim=0)  # [B, F]
+        return candidates[greedy_index(self.evaluate_shared(coefficients, features))]
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                lr_schedule=self._dummy_schedule,  # dummy lr schedule, not needed for loading policy alone
+                basis=self.basis_arg,
+                rank=self.rank,
+                scale_power=self.scale_power,
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                n_critics=self.n_critics,
+                n_action_samples=self.n_action_samples,
+                bank_size=self.bank_size,
+                bank_memory_mb=self.bank_memory_mb,
+                share_features_extractor=self.share_features_extractor,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+            )
+        )
+        return data
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.q_net.set_training_mode(mode)
+        self.training = mode
+
+
+MlpPolicy = QFunctionalPolicy
+
+
+class CnnPolicy(QFunctionalPolicy):
+    """
+    Q-functional policy for image observations: ``QFunctionalPolicy`` with a ``NatureCNN`` features extractor.
+    See ``QFunctionalPolicy`` for the parameters.
+    """
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class MultiInputPolicy(QFunctionalPolicy):
+    """
+    Q-functional policy for ``Dict`` observations: ``QFunctionalPolicy`` with a ``CombinedExtractor``.
+    See ``QFunctionalPolicy`` for the parameters.
+    """
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any):
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)

@@ -1,0 +1,94 @@
+from typing import Any, ClassVar
+
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
+
+from sb3_qfunctional.common.off_policy import BaseQFunctional
+from sb3_qfunctional.common.policies import QFunctionalPolicy, check_positive_int
+from sb3_qfunctional.common.selection import combine_critics_min, top_n_mean
+
+
+class QFunctionalTD3(BaseQFunctional):
+    """
+    Q-functional, the paper's TD3 analogue: two critics by default; the target takes their element-wise
+    minimum (clipped double-Q), then the mean of the ``top_n`` best of ``n_bootstrap_samples`` sampled values
+    (Eq. 8, "top-n of k"). Acting stays greedy over ``n_action_samples`` candidates, as in the paper.
+
+    Paper: "Q-functionals for Value-Based Continuous Control", He, Lobel et al., AAAI 2023
+
+    :param top_n: how many of the best sampled target values to average; ``None`` means 1 % of
+        ``n_bootstrap_samples`` (at least 1), i.e. 10 for the default 1000 samples
+    See ``BaseQFunctional`` for the other parameters.
+    """
+
+    default_n_critics: ClassVar[int] = 2
+
+    def __init__(
+        self,
+        policy: str | type[QFunctionalPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 500_000,
+        learning_starts: int = 10_000,
+        batch_size: int = 512,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        exploration_noise: float = 0.05,
+        action_noise: ActionNoise | None = None,
+        n_action_samples: int = 1000,
+        n_bootstrap_samples: int = 1000,
+        top_n: int | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        n_bootstrap_samples = check_positive_int("n_bootstrap_samples", n_bootstrap_samples)
+        if top_n is None:
+            top_n = max(1, n_bootstrap_samples // 100)
+        top_n = check_positive_int("top_n", top_n)
+        if top_n > n_bootstrap_samples:
+            raise ValueError(f"top_n={top_n} cannot exceed n_bootstrap_samples={n_bootstrap_samples}")
+        self.top_n = top_n
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            exploration_noise=exploration_noise,
+            action_noise=action_noise,
+            n_action_samples=n_action_samples,
+            n_bootstrap_samples=n_bootstrap_samples,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+
+    def _state_value(self, next_q_values: th.Tensor) -> th.Tensor:
+        # Min over the critics first, then Eq. 8: the mean of the top-n of k sampled values
+        return top_n_mean(combine_critics_min(next_q_values), self.top_n)
