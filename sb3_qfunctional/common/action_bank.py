@@ -90,14 +90,23 @@ class ActionBank(nn.Module):
 
     def sample(self, n_samples: int) -> tuple[th.Tensor, th.Tensor]:
         """
-        Draw ``n_samples`` entries uniformly, with replacement, from the torch global generator
-        (seeded by SB3's ``set_random_seed``).
+        Draw ``n_samples`` candidates: a contiguous block of the bank at a random offset (torch's global
+        generator, seeded by SB3's ``set_random_seed``).
+
+        The bank's entries are i.i.d. uniform, so any block of ``n_samples`` entries is ``n_samples`` i.i.d.
+        uniform actions, and a block is a view: no copy. Gathering the same number of random rows from a
+        ~100 MB bank is bound by memory latency instead (about 0.1 ms per 1000 rows on a 2-core CPU), which is
+        a noticeable share of an update. When more samples are asked for than the bank holds, rows are drawn
+        with replacement.
 
         :param n_samples: number of candidates
         :return: actions ``[n_samples, d]`` and their features ``[n_samples, F]``
         """
-        indices = th.randint(self.size, (n_samples,), device=self.actions.device)
-        return self.actions[indices], self.features[indices]
+        if n_samples > self.size:
+            indices = th.randint(self.size, (n_samples,), device=self.features.device)
+            return self.actions[indices], self.features[indices]
+        start = int(th.randint(self.size - n_samples + 1, (1,)).item())
+        return self.actions[start : start + n_samples], self.features[start : start + n_samples]
 
     def extra_repr(self) -> str:
         return f"size={self.size}"

@@ -1,0 +1,97 @@
+"""
+Environment steps per second of QFunctionalTD3 against SB3's TD3 (paper Table 2 / Table 3 settings:
+batch 512, [256, 256] networks), measured after a warm-up, with the algorithms interleaved round by round.
+
+    python benchmarks/throughput.py --env Hopper-v5 --rounds 3 --steps 3000
+
+Writes ``benchmarks/results/throughput.md``.
+"""
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.noise import NormalActionNoise
+
+from benchmarks.common import command_line, machine_description
+from sb3_qfunctional import QFunctional, QFunctionalTD3
+
+
+def make_model(name: str, env_id: str, learning_starts: int, seed: int) -> Any:
+    """Build one of the compared configurations (paper settings; only learning_starts is shortened)."""
+    common = dict(batch_size=512, buffer_size=100_000, learning_starts=learning_starts, seed=seed)
+    if name == "QFunctionalTD3":
+        return QFunctionalTD3("QFPolicy", env_id, **common)
+    if name == "QFunctional":
+        return QFunctional("QFPolicy", env_id, **common)
+    if name.startswith("TD3"):
+        model = TD3(
+            "MlpPolicy",
+            env_id,
+            learning_rate=1e-3,
+            policy_kwargs=dict(net_arch=[256, 256], optimizer_kwargs=dict(fused=True) if "fused" in name else {}),
+            **common,
+        )
+        n_actions = model.action_space.shape[0]  # type: ignore[index]
+        model.action_noise = NormalActionNoise(th.zeros(n_actions).numpy(), 0.1 * th.ones(n_actions).numpy())
+        return model
+    raise ValueError(f"unknown configuration {name}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="Hopper-v5")
+    parser.add_argument("--algos", nargs="+", default=["QFunctionalTD3", "TD3", "TD3 (fused Adam)", "QFunctional"])
+    parser.add_argument("--rounds", type=int, default=3, help="timed rounds per algorithm, interleaved")
+    parser.add_argument("--steps", type=int, default=3000, help="environment steps per timed round")
+    parser.add_argument("--warmup", type=int, default=500, help="training steps before the first timed round")
+    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results" / "throughput.md")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+
+    models = {}
+    for name in args.algos:
+        model = make_model(name, args.env, args.learning_starts, seed=0)
+        model.learn(args.learning_starts + args.warmup)
+        models[name] = model
+    rates: dict[str, list[float]] = {name: [] for name in args.algos}
+    for round_index in range(args.rounds):
+        for name, model in models.items():
+            start = time.perf_counter()
+            model.learn(args.steps, reset_num_timesteps=False)
+            rates[name].append(args.steps / (time.perf_counter() - start))
+            print(f"round {round_index}: {name}: {rates[name][-1]:.1f} steps/s", flush=True)
+
+    baseline = statistics.median(rates["TD3"]) if "TD3" in rates else None
+    lines = [
+        f"# Throughput on {args.env}",
+        "",
+        f"Command: `{command_line()}`",
+        "",
+        f"Machine: {machine_description()}",
+        "",
+        f"Each algorithm first collected {args.learning_starts} random steps and trained for {args.warmup} steps; then "
+        f"{args.rounds} timed rounds of {args.steps} environment steps (one gradient step each, batch 512, [256, 256]) "
+        "were run, interleaving the algorithms. TD3 uses the paper's Table 3 settings (lr 1e-3, N(0, 0.1) noise, "
+        "SB3 defaults otherwise); the Q-functionals use Table 2 (rank-3 Legendre, 1000 samples).",
+        "",
+        "| algorithm | steps/s per round | median steps/s | vs TD3 |",
+        "|---|---|---|---|",
+    ]
+    for name, values in rates.items():
+        median = statistics.median(values)
+        ratio = f"{median / baseline:.2f}x" if baseline else "-"
+        lines.append(f"| {name} | {', '.join(f'{v:.1f}' for v in values)} | {median:.1f} | {ratio} |")
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
