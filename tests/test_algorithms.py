@@ -51,7 +51,12 @@ def test_default_hyperparameters_are_the_papers_table_2():
     assert isinstance(model.action_noise, NormalActionNoise)
     np.testing.assert_allclose(model.action_noise._sigma, [0.05])
     policy = model.policy
-    assert (policy.basis.name, policy.basis.rank, policy.net_arch, policy.activation_fn) == ("legendre", 3, [256, 256], th.nn.Tanh)
+    assert (policy.basis.name, policy.basis.rank, policy.net_arch, policy.activation_fn) == (
+        "legendre",
+        3,
+        [256, 256],
+        th.nn.Tanh,
+    )
     assert policy.n_critics == 2
     assert QFunctional("QFPolicy", "Pendulum-v1", policy_kwargs=dict(bank_size=5000)).policy.n_critics == 1
 
@@ -92,10 +97,12 @@ def test_training_reduces_the_critic_loss_on_a_fixed_batch():
     model = QFunctional("QFPolicy", QuadraticBandit(), learning_rate=1e-3, gamma=0.0, **fast())
     model.learn(100)
     data = model.replay_buffer.sample(32)
+
     def loss():
         with th.no_grad():
             q = model.policy.evaluate_paired(model.q_net(data.observations), model.policy.basis(data.actions))
             return float(((q - data.rewards.T) ** 2).mean())
+
     before = loss()
     model.learn(300, reset_num_timesteps=False)
     assert loss() < before / 2
@@ -189,7 +196,9 @@ def test_dict_observations_without_her():
 
 def test_cnn_policy_on_image_observations():
     env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, discrete=False)
-    model = QFunctionalTD3("CnnPolicy", env, **fast(batch_size=8, buffer_size=300, policy_kwargs=dict(share_features_extractor=True)))
+    model = QFunctionalTD3(
+        "CnnPolicy", env, **fast(batch_size=8, buffer_size=300, policy_kwargs=dict(share_features_extractor=True))
+    )
     model.learn(70)
     assert len(model.policy.q_net.features_extractors) == 1
     assert type(model.policy.q_net.features_extractors[0]).__name__ == "NatureCNN"

@@ -40,7 +40,9 @@ def test_shared_set_gemm_agrees_with_per_row_evaluation(policy, obs):
     for critic in range(2):
         shared = policy.q_values(obs, candidates, critic=critic)  # [6, 50]
         # one state and one action at a time, through the paired path
-        per_row = th.stack([policy.q_values(obs[i : i + 1], candidates[j : j + 1], critic=critic)[0] for i in range(6) for j in range(50)])
+        per_row = th.stack(
+            [policy.q_values(obs[i : i + 1], candidates[j : j + 1], critic=critic)[0] for i in range(6) for j in range(50)]
+        )
         th.testing.assert_close(shared.reshape(-1), per_row, rtol=1e-5, atol=1e-5)
         per_state = policy.q_values(obs, candidates.expand(6, 50, 3), critic=critic)
         th.testing.assert_close(shared, per_state, rtol=1e-5, atol=1e-5)
@@ -127,6 +129,8 @@ def test_bank_is_sized_by_the_memory_budget():
         resolve_bank_size(basis, None, 0, 1000)
     with pytest.raises(ValueError, match="bank_size"):
         resolve_bank_size(basis, 0, 256, 1000)
+    with pytest.raises(ValueError, match="bank_size=500 is smaller than the 1000 samples"):
+        resolve_bank_size(basis, 500, 256, 1000)
 
 
 def test_too_large_a_basis_for_the_budget_fails_before_allocating():

@@ -54,12 +54,13 @@ def resolve_bank_size(basis: ActionBasis, bank_size: int | None, bank_memory_mb:
                 "lower bank_size or raise bank_memory_mb"
             )
         size = bank_size
+    if size < min_size and bank_size is not None:
+        raise ValueError(f"bank_size={bank_size} is smaller than the {min_size} samples drawn at once")
     if size < min_size:
         raise ValueError(
             f"The action bank must hold at least {min_size} actions (the number of samples drawn at once), but "
             f"{type(basis).__name__}(rank={basis.rank}) has {basis.n_features} features per action and only "
-            f"{min(size, fits)} fit in bank_memory_mb={bank_memory_mb} MiB{'' if bank_size is None else f' (bank_size={bank_size})'}: "
-            "raise bank_memory_mb, lower the rank, or draw fewer samples"
+            f"{fits} fit in bank_memory_mb={bank_memory_mb} MiB: raise bank_memory_mb, lower the rank, or draw fewer samples"
         )
     return size
 

@@ -179,9 +179,7 @@ class FourierBasis(ActionBasis):
         return th.cat([th.cos(phases), th.sin(phases)], dim=-1)
 
 
-BASES: dict[str, type[ActionBasis]] = {
-    basis.name: basis for basis in (LegendreBasis, PolynomialBasis, FourierBasis)
-}
+BASES: dict[str, type[ActionBasis]] = {basis.name: basis for basis in (LegendreBasis, PolynomialBasis, FourierBasis)}
 
 
 def make_basis(basis: str | ActionBasis, action_dim: int, rank: int = 3, scale_power: float = 2.0) -> ActionBasis:

@@ -6,7 +6,7 @@ Q-values ``[n_critics, batch, n_bootstrap_samples]`` becomes the bootstrapped va
 """
 
 import math
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -32,18 +32,18 @@ from sb3_qfunctional.common.policies import (
 SelfBaseQFunctional = TypeVar("SelfBaseQFunctional", bound="BaseQFunctional")
 
 
-def check_action_space(action_space: spaces.Space) -> None:
-    """Raise a ``ValueError`` naming the space unless it is a ``Box`` with finite bounds."""
+def check_action_space(action_space: spaces.Space) -> spaces.Box:
+    """Return the space if it is a ``Box`` with finite bounds, else raise a ``ValueError`` naming it."""
     if not isinstance(action_space, spaces.Box):
         raise ValueError(
-            f"Q-functionals act by sampling a continuous action space: they need a gymnasium.spaces.Box, "
-            f"got {action_space}"
+            f"Q-functionals act by sampling a continuous action space: they need a gymnasium.spaces.Box, got {action_space}"
         )
     if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
         raise ValueError(
             f"Q-functionals sample actions uniformly within the bounds, which must be finite; got {action_space} "
             f"(low={action_space.low}, high={action_space.high})"
         )
+    return action_space
 
 
 class BaseQFunctional(OffPolicyAlgorithm):
@@ -129,8 +129,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
         # buffer would be allocated before the policy could complain about the basis).
         n_action_samples = check_positive_int("n_action_samples", n_action_samples)
         self.n_bootstrap_samples = check_positive_int("n_bootstrap_samples", n_bootstrap_samples)
-        if isinstance(exploration_noise, bool) or not isinstance(exploration_noise, int | float) or not (
-            math.isfinite(exploration_noise) and exploration_noise >= 0
+        if (
+            isinstance(exploration_noise, bool)
+            or not isinstance(exploration_noise, int | float)
+            or not (math.isfinite(exploration_noise) and exploration_noise >= 0)
         ):
             raise ValueError(f"exploration_noise must be a finite number >= 0, got {exploration_noise!r}")
         policy_kwargs = {} if policy_kwargs is None else dict(policy_kwargs)
@@ -138,8 +140,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
             raise ValueError("Pass n_action_samples to the algorithm, not in policy_kwargs")
         if env is not None:
             env = maybe_make_env(env, verbose)
-            check_action_space(env.action_space)
-            check_policy_kwargs(env.action_space, policy_kwargs, max(n_action_samples, self.n_bootstrap_samples))
+            action_space = check_action_space(env.action_space)
+            check_policy_kwargs(action_space, policy_kwargs, max(n_action_samples, self.n_bootstrap_samples))
 
         super().__init__(
             policy,
@@ -187,15 +189,19 @@ class BaseQFunctional(OffPolicyAlgorithm):
         # The policy is built from the user's policy_kwargs plus what the algorithm owns; the user's
         # dict itself is stored (and saved) unchanged.
         user_policy_kwargs = self.policy_kwargs
-        self.policy_kwargs = {"n_critics": self.default_n_critics, **user_policy_kwargs, "n_action_samples": self.n_action_samples}
+        self.policy_kwargs = {
+            "n_critics": self.default_n_critics,
+            **user_policy_kwargs,
+            "n_action_samples": self.n_action_samples,
+        }
         try:
             super()._setup_model()
         finally:
             self.policy_kwargs = user_policy_kwargs
         if self.action_noise is None and self.exploration_noise > 0:
             # Paper Table 2: N(0, 0.05) around the greedy action, in the scaled [-1, 1] space, where SB3 adds it.
-            shape = self.action_space.shape
-            self.action_noise = NormalActionNoise(mean=np.zeros(shape), sigma=self.exploration_noise * np.ones(shape))
+            shape = cast(tuple[int, ...], self.action_space.shape)
+            self.action_noise = NormalActionNoise(mean=np.zeros(shape), sigma=np.full(shape, self.exploration_noise))
         self._create_aliases()
         # Listed once: walking the modules for .parameters() on every update costs ~0.2 ms on CPU.
         self._polyak_params = list(self.q_net.parameters())
@@ -236,7 +242,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
                 target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values  # [B, 1]
 
             action_features = self.policy.basis(replay_data.actions)  # [B, F]
-            current_q_values = self.policy.evaluate_paired(self.q_net(replay_data.observations), action_features)  # [n_critics, B]
+            current_q_values = self.policy.evaluate_paired(
+                self.q_net(replay_data.observations), action_features
+            )  # [n_critics, B]
             # Sum over critics of each critic's MSE, as SB3's TD3 does.
             loss = ((current_q_values - target_q_values.T) ** 2).mean(dim=1).sum()
 
@@ -277,8 +285,15 @@ class BaseQFunctional(OffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "q_net", "q_net_target", "_polyak_params", "_polyak_target_params",
-                "batch_norm_stats", "batch_norm_stats_target"]
+        return [
+            *super()._excluded_save_params(),
+            "q_net",
+            "q_net_target",
+            "_polyak_params",
+            "_polyak_target_params",
+            "batch_norm_stats",
+            "batch_norm_stats_target",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []

@@ -9,8 +9,9 @@ Shapes to keep in view::
     Q = coefficients @ features.T                          -> [n_critics, B, K]   (one GEMM, K shared by the batch)
 """
 
+import itertools
 import math
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -136,7 +137,7 @@ class EnsembleMLP(nn.Module):
     def __init__(self, n_members: int, input_dim: int, output_dim: int, net_arch: list[int], activation_fn: type[nn.Module]):
         super().__init__()
         sizes = [input_dim, *net_arch, output_dim]
-        self.layers = nn.ModuleList([EnsembleLinear(n_members, a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True)])
+        self.layers = nn.ModuleList([EnsembleLinear(n_members, a, b) for a, b in itertools.pairwise(sizes)])
         self.activations = nn.ModuleList([activation_fn() for _ in net_arch])
 
     def forward(self, inputs: th.Tensor) -> th.Tensor:
@@ -148,10 +149,11 @@ class EnsembleMLP(nn.Module):
 
     def member_forward(self, inputs: th.Tensor, member: int) -> th.Tensor:
         """``[B, input_dim]`` -> ``[B, output_dim]`` for one member."""
+        layers = cast(list[EnsembleLinear], list(self.layers))
         hidden = inputs
-        for layer, activation in zip(self.layers, self.activations, strict=False):
+        for layer, activation in zip(layers, self.activations, strict=False):
             hidden = activation(layer.member_forward(hidden, member))
-        return self.layers[-1].member_forward(hidden, member)
+        return layers[-1].member_forward(hidden, member)
 
 
 class CoefficientNetwork(BaseModel):
@@ -196,8 +198,9 @@ class CoefficientNetwork(BaseModel):
         self.n_critics = n_critics
         self.share_features_extractor = share_features_extractor
         n_extractors = 1 if share_features_extractor else n_critics
-        self.features_extractors = nn.ModuleList([self.make_features_extractor() for _ in range(n_extractors)])
-        features_dim = self.features_extractors[0].features_dim
+        extractors = [self.make_features_extractor() for _ in range(n_extractors)]
+        self.features_extractors = nn.ModuleList(extractors)
+        features_dim = extractors[0].features_dim
         self.coefficient_net = EnsembleMLP(n_critics, features_dim, n_features, net_arch, activation_fn)
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
@@ -205,11 +208,12 @@ class CoefficientNetwork(BaseModel):
         :param obs: a batch of observations
         :return: coefficients ``[n_critics, batch, n_features]``
         """
+        extractors = cast(list[BaseFeaturesExtractor], list(self.features_extractors))
         if self.share_features_extractor:
-            features = self.extract_features(obs, self.features_extractors[0])  # [B, features_dim]
+            features = self.extract_features(obs, extractors[0])  # [B, features_dim]
             stacked = features.unsqueeze(0).expand(self.n_critics, *features.shape)
         else:
-            stacked = th.stack([self.extract_features(obs, extractor) for extractor in self.features_extractors])
+            stacked = th.stack([self.extract_features(obs, extractor) for extractor in extractors])
         return self.coefficient_net(stacked)
 
     def critic_forward(self, obs: PyTorchObs, critic: int) -> th.Tensor:
@@ -218,7 +222,7 @@ class CoefficientNetwork(BaseModel):
 
         :return: ``[batch, n_features]``
         """
-        extractor = self.features_extractors[0 if self.share_features_extractor else critic]
+        extractor = cast(BaseFeaturesExtractor, self.features_extractors[0 if self.share_features_extractor else critic])
         return self.coefficient_net.member_forward(self.extract_features(obs, extractor), critic)
 
 
@@ -389,7 +393,9 @@ class QFunctionalPolicy(BasePolicy):
         """
         return (features @ coefficients.unsqueeze(-1)).squeeze(-1)
 
-    def q_values(self, obs: PyTorchObs | np.ndarray | dict[str, np.ndarray], actions: th.Tensor | np.ndarray, critic: int = 0) -> th.Tensor:
+    def q_values(
+        self, obs: PyTorchObs | np.ndarray | dict[str, np.ndarray], actions: th.Tensor | np.ndarray, critic: int = 0
+    ) -> th.Tensor:
         """
         Q-values (float32) of ``actions`` given in the policy's scaled ``[-1, 1]`` action space:
 
@@ -411,14 +417,18 @@ class QFunctionalPolicy(BasePolicy):
                 f"actions must have shape [B, {self.action_dim}], [B, K, {self.action_dim}] or [K, {self.action_dim}], "
                 f"got {tuple(actions.shape)}"
             )
-        if not isinstance(obs, th.Tensor | dict) or (isinstance(obs, dict) and not all(isinstance(v, th.Tensor) for v in obs.values())):
+        if not isinstance(obs, th.Tensor | dict) or (
+            isinstance(obs, dict) and not all(isinstance(v, th.Tensor) for v in obs.values())
+        ):
             obs, _ = self.obs_to_tensor(obs)  # type: ignore[arg-type]
-        coefficients = self.q_net.critic_forward(obs, critic)  # [B, F]
+        coefficients = self.q_net.critic_forward(cast(PyTorchObs, obs), critic)  # [B, F]
         batch_size = coefficients.shape[0]
         features = self.basis(actions)
         if actions.ndim == 3:
             if actions.shape[0] != batch_size:
-                raise ValueError(f"actions of shape [B, K, A] must have B={batch_size} (the observation batch), got {actions.shape[0]}")
+                raise ValueError(
+                    f"actions of shape [B, K, A] must have B={batch_size} (the observation batch), got {actions.shape[0]}"
+                )
             return self.evaluate_per_state(coefficients, features)
         if actions.shape[0] == batch_size:
             return self.evaluate_paired(coefficients, features)
@@ -503,8 +513,9 @@ class CnnPolicy(QFunctionalPolicy):
     See ``QFunctionalPolicy`` for the parameters.
     """
 
-    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any):
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Box, lr_schedule: Schedule, **kwargs: Any):
+        kwargs.setdefault("features_extractor_class", NatureCNN)
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
 
 class MultiInputPolicy(QFunctionalPolicy):
@@ -513,5 +524,6 @@ class MultiInputPolicy(QFunctionalPolicy):
     See ``QFunctionalPolicy`` for the parameters.
     """
 
-    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any):
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Box, lr_schedule: Schedule, **kwargs: Any):
+        kwargs.setdefault("features_extractor_class", CombinedExtractor)
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
