@@ -312,3 +312,16 @@ class TestBadInput:
         model = QFunctional("QFPolicy", "Pendulum-v1", **fast())
         with pytest.raises(ValueError, match=r"\[B, 1\]"):
             model.policy.q_values(th.zeros(4, 3), th.zeros(4, 2))
+
+
+def test_train_command_trains_saves_and_evaluates(tmp_path, capsys):
+    from sb3_qfunctional.train import main
+
+    mean_return = main(
+        ["--env", "Pendulum-v1", "--timesteps", "300", "--learning-starts", "100", "--eval-freq", "150"]
+        + ["--eval-episodes", "1", "--save-path", str(tmp_path), "--no-progress-bar"]
+    )
+    assert np.isfinite(mean_return)
+    assert (tmp_path / "final_model.zip").exists() and (tmp_path / "best_model.zip").exists()
+    assert "deterministic return over 1 episodes" in capsys.readouterr().out
+    assert QFunctionalTD3.load(tmp_path / "final_model").num_timesteps == 300

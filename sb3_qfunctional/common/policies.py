@@ -497,7 +497,7 @@ class QFunctionalPolicy(BasePolicy):
         """
         Put the online network in training or evaluation mode (affects batch norm and dropout).
         SB3 calls this before every ``predict`` and every ``train``; the module walk is skipped when
-        the mode does not change, which saves ~0.4 ms per environment step on CPU.
+        the mode does not change (e.g. over the many ``predict`` calls of an evaluation).
         """
         if self.q_net.training != mode:
             self.q_net.set_training_mode(mode)

@@ -19,6 +19,8 @@ def combine_critics_min(q_values: th.Tensor) -> th.Tensor:
     """
     if q_values.shape[0] == 1:
         return q_values[0]
+    if q_values.shape[0] == 2:
+        return th.minimum(q_values[0], q_values[1])  # a little faster than amin for the common pair
     # amin, not min: min(dim) also computes indices and is ~20x slower on [2, 512, 1000] on CPU.
     return q_values.amin(dim=0)
 
