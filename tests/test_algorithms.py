@@ -317,10 +317,8 @@ class TestBadInput:
 def test_train_command_trains_saves_and_evaluates(tmp_path, capsys):
     from sb3_qfunctional.train import main
 
-    mean_return = main(
-        ["--env", "Pendulum-v1", "--timesteps", "300", "--learning-starts", "100", "--eval-freq", "150"]
-        + ["--eval-episodes", "1", "--save-path", str(tmp_path), "--no-progress-bar"]
-    )
+    arguments = ["--env", "Pendulum-v1", "--timesteps", "300", "--learning-starts", "100", "--eval-freq", "150"]
+    mean_return = main([*arguments, "--eval-episodes", "1", "--save-path", str(tmp_path), "--no-progress-bar"])
     assert np.isfinite(mean_return)
     assert (tmp_path / "final_model.zip").exists() and (tmp_path / "best_model.zip").exists()
     assert "deterministic return over 1 episodes" in capsys.readouterr().out
