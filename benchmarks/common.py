@@ -7,9 +7,9 @@ import shlex
 import sys
 
 
-def command_line() -> str:
-    """The command that is running, as it would be typed from the repository root."""
-    return " ".join(["python", *(shlex.quote(arg) for arg in sys.argv)])
+def command_line(module: str) -> str:
+    """The command that is running, as it would be typed from the repository root (``python -m <module> ...``)."""
+    return " ".join(["python", "-m", module, *(shlex.quote(arg) for arg in sys.argv[1:])])
 
 
 def machine_description() -> str:

@@ -2,7 +2,7 @@
 Environment steps per second of QFunctionalTD3 against SB3's TD3 (paper Table 2 / Table 3 settings:
 batch 512, [256, 256] networks), measured after a warm-up, with the algorithms interleaved round by round.
 
-    python benchmarks/throughput.py --env Hopper-v5 --rounds 3 --steps 3000
+    python -m benchmarks.throughput --env Hopper-v5 --rounds 3 --steps 3000
 
 Writes ``benchmarks/results/throughput.md``.
 """
@@ -72,7 +72,7 @@ def main() -> None:
     lines = [
         f"# Throughput on {args.env}",
         "",
-        f"Command: `{command_line()}`",
+        f"Command: `{command_line('benchmarks.throughput')}`",
         "",
         f"Machine: {machine_description()}",
         "",

@@ -203,7 +203,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
             shape = cast(tuple[int, ...], self.action_space.shape)
             self.action_noise = NormalActionNoise(mean=np.zeros(shape), sigma=np.full(shape, self.exploration_noise))
         self._create_aliases()
-        # Listed once: walking the modules for .parameters() on every update costs ~0.2 ms on CPU.
+        # Listed once, instead of walking the modules for .parameters() on every update.
         self._polyak_params = list(self.q_net.parameters())
         self._polyak_target_params = list(self.q_net_target.parameters())
         self.batch_norm_stats = get_parameters_by_name(self.q_net, ["running_"])

@@ -85,8 +85,8 @@ class EnsembleLinear(nn.Module):
     ``n_members`` independent linear layers evaluated as one batched matrix product.
 
     Weights are ``[n_members, in_features, out_features]`` and each member is initialised like ``nn.Linear``.
-    On a 2-core CPU, forward + backward of two [256, 256] critics at batch 512 takes ~2.4 ms this way
-    against ~3.5 ms as two separate ``nn.Sequential`` (``benchmarks/results/throughput.md``).
+    Measured on a 2-core CPU (2 threads), forward + backward of two tanh MLPs 11 -> 256 -> 256 -> 20 at batch 512
+    took 2.4 ms this way against 3.5 ms as two separate ``nn.Sequential``.
 
     :param n_members: number of independent layers (critics)
     :param in_features: input size
