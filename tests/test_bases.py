@@ -151,3 +151,14 @@ def test_make_basis_checks_an_instance_against_the_action_space():
     assert make_basis(basis, 2) is basis
     with pytest.raises(ValueError, match="action_dim=2"):
         make_basis(basis, 3)
+
+
+@pytest.mark.parametrize("basis_class", [LegendreBasis, PolynomialBasis])
+def test_single_gather_and_per_dimension_paths_agree(basis_class, monkeypatch):
+    import sb3_qfunctional.common.bases as bases
+
+    basis = basis_class(4, 3)
+    actions = th.rand(6, 5, 4) * 2 - 1
+    single_gather = basis(actions)
+    monkeypatch.setattr(bases, "_SINGLE_GATHER_LIMIT", 0)
+    th.testing.assert_close(basis(actions), single_gather)

@@ -38,6 +38,10 @@ def total_degree_multi_indices(action_dim: int, rank: int) -> list[tuple[int, ..
     return indices
 
 
+# Above this many gathered values, features are built one dimension at a time (see _product_over_dimensions).
+_SINGLE_GATHER_LIMIT = 2**22
+
+
 class ActionBasis(nn.Module):
     """
     Base class of the action bases: maps actions ``[..., d]`` in ``[-1, 1]`` to features ``[..., n_features]``.
@@ -52,6 +56,7 @@ class ActionBasis(nn.Module):
 
     name: str = ""
     multi_indices: th.Tensor
+    flat_indices: th.Tensor
     scale: th.Tensor
 
     def __init__(self, action_dim: int, rank: int = 3, scale_power: float = 2.0):
@@ -70,6 +75,9 @@ class ActionBasis(nn.Module):
         norms[norms == 0] = 1.0  # the constant term is divided by 1
         scale = (1.0 / norms**self.scale_power).float()  # [n_terms]
         self.register_buffer("multi_indices", indices, persistent=False)
+        # Position of (dimension j, degree c_j) in the flattened [d * (rank + 1)] table of 1-D values.
+        flat_indices = (th.arange(action_dim) * (rank + 1) + indices).reshape(-1)  # [n_terms * d]
+        self.register_buffer("flat_indices", flat_indices, persistent=False)
         self.register_buffer("scale", self._expand_scale(scale), persistent=False)
 
     @property
@@ -108,7 +116,13 @@ class ActionBasis(nn.Module):
         :param values: ``[..., d, rank + 1]``: ``values[..., j, n]`` is the degree-``n`` 1-D function of ``a_j``
         :return: ``[..., n_terms]``: ``prod_j values[..., j, c_j]`` for each multi-index ``c``
         """
-        # One gather per dimension keeps memory at [..., n_terms] even for Humanoid (1140 terms, d=17).
+        leading = values.shape[:-2]
+        if values[..., 0, 0].numel() * self.n_terms * self.action_dim <= _SINGLE_GATHER_LIMIT:
+            # Small inputs (a training batch): one gather of [..., n_terms, d] and a product, the fastest way.
+            table = values.reshape(*leading, self.action_dim * (self.rank + 1))
+            gathered = table.index_select(-1, self.flat_indices).view(*leading, self.n_terms, self.action_dim)
+            return gathered.prod(dim=-1)
+        # Large inputs: one gather per dimension keeps memory at [..., n_terms] even for Humanoid (1140 terms, d=17).
         features = values[..., 0, self.multi_indices[:, 0]]
         for dim in range(1, self.action_dim):
             features = features * values[..., dim, self.multi_indices[:, dim]]
