@@ -97,8 +97,8 @@ class ActionBank(nn.Module):
         The bank's entries are i.i.d. uniform, so any block of ``n_samples`` entries is ``n_samples`` i.i.d.
         uniform actions, and a block is a view: no copy. Gathering the same number of random rows from a
         ~100 MB bank is bound by memory latency instead (measured on a 2-core CPU: 0.13 ms for 1000 rows of a
-        1M-action Hopper bank, against 0.007 ms for a block), a noticeable share of an acting step. When more samples are asked for than the bank holds, rows are drawn
-        with replacement.
+        1M-action Hopper bank, against 0.007 ms for a block), a noticeable share of an acting step.
+        When more samples are asked for than the bank holds, rows are drawn with replacement.
 
         :param n_samples: number of candidates
         :return: actions ``[n_samples, d]`` and their features ``[n_samples, F]``
