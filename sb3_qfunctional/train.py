@@ -8,6 +8,7 @@ Hyperparameters are the paper's Table 2 defaults unless given on the command lin
 
 import argparse
 import time
+from typing import cast
 
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -65,7 +66,9 @@ def main(argv: list[str] | None = None) -> float:
     model.learn(args.timesteps, callback=callback, progress_bar=not args.no_progress_bar)
     elapsed = time.perf_counter() - start
     model.save(f"{save_path}/final_model")
-    mean_return, std_return = evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+    mean_return, std_return = cast(
+        tuple[float, float], evaluate_policy(model, eval_env, n_eval_episodes=args.eval_episodes, deterministic=True)
+    )
     print(
         f"{args.algo} on {args.env}: {args.timesteps} steps in {elapsed:.0f} s ({args.timesteps / elapsed:.0f} steps/s); "
         f"deterministic return over {args.eval_episodes} episodes: {mean_return:.1f} +/- {std_return:.1f}; "
