@@ -2,7 +2,7 @@
 Environment steps per second of QFunctionalTD3 against SB3's TD3 (paper Table 2 / Table 3 settings:
 batch 512, [256, 256] networks), measured after a warm-up, with the algorithms interleaved round by round.
 
-    python -m benchmarks.throughput --env Hopper-v5 --rounds 3 --steps 3000
+    python -m benchmarks.throughput --env Hopper-v5 --rounds 5 --steps 3000
 
 Writes ``benchmarks/results/throughput.md``.
 """
@@ -11,6 +11,7 @@ import argparse
 import statistics
 import time
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import torch as th
@@ -42,11 +43,39 @@ def make_model(name: str, env_id: str, learning_starts: int, seed: int) -> Any:
     raise ValueError(f"unknown configuration {name}")
 
 
+def time_per_call(function: Callable[[], Any], n_calls: int) -> float:
+    """Milliseconds per call, after 10 warm-up calls."""
+    for _ in range(10):
+        function()
+    start = time.perf_counter()
+    for _ in range(n_calls):
+        function()
+    return (time.perf_counter() - start) / n_calls * 1000
+
+
+def profile_update(model: Any, n_updates: int = 50, n_rows: int = 10) -> str:
+    """A markdown table of the operators that take the most time in ``model.train``."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as profiler:
+        for _ in range(n_updates):
+            model.train(1, 512)
+    events = sorted(profiler.key_averages(), key=lambda event: event.self_cpu_time_total, reverse=True)
+    total = sum(event.self_cpu_time_total for event in events)
+    rows = ["| operator | calls per update | ms per update | share |", "|---|---|---|---|"]
+    for event in events[:n_rows]:
+        rows.append(
+            f"| `{event.key}` | {event.count / n_updates:.0f} | {event.self_cpu_time_total / n_updates / 1000:.3f} "
+            f"| {event.self_cpu_time_total / total:.0%} |"
+        )
+    return "\n".join(rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Hopper-v5")
     parser.add_argument("--algos", nargs="+", default=["QFunctionalTD3", "TD3", "TD3 (fused Adam)", "QFunctional"])
-    parser.add_argument("--rounds", type=int, default=3, help="timed rounds per algorithm, interleaved")
+    parser.add_argument("--rounds", type=int, default=5, help="timed rounds per algorithm, interleaved")
     parser.add_argument("--steps", type=int, default=3000, help="environment steps per timed round")
     parser.add_argument("--warmup", type=int, default=500, help="training steps before the first timed round")
     parser.add_argument("--learning-starts", type=int, default=1000)
@@ -68,6 +97,14 @@ def main() -> None:
             rates[name].append(args.steps / (time.perf_counter() - start))
             print(f"round {round_index}: {name}: {rates[name][-1]:.1f} steps/s", flush=True)
 
+    # Where the time goes: one gradient update and one acting step, timed alone, for each configuration.
+    update_ms, act_ms = {}, {}
+    for name, model in models.items():
+        update_ms[name] = time_per_call(lambda model=model: model.train(1, 512), 200)
+        obs = model.env.reset()
+        act_ms[name] = time_per_call(lambda model=model, obs=obs: model.predict(obs), 1000)
+    op_table = profile_update(models["QFunctionalTD3"]) if "QFunctionalTD3" in models else ""
+
     baseline = statistics.median(rates["TD3"]) if "TD3" in rates else None
     lines = [
         f"# Throughput on {args.env}",
@@ -81,13 +118,25 @@ def main() -> None:
         "were run, interleaving the algorithms. TD3 uses the paper's Table 3 settings (lr 1e-3, N(0, 0.1) noise, "
         "SB3 defaults otherwise); the Q-functionals use Table 2 (rank-3 Legendre, 1000 samples).",
         "",
-        "| algorithm | steps/s per round | median steps/s | vs TD3 |",
-        "|---|---|---|---|",
+        "| algorithm | steps/s per round | median steps/s | vs TD3 | ms per update | ms per predict |",
+        "|---|---|---|---|---|---|",
     ]
     for name, values in rates.items():
         median = statistics.median(values)
         ratio = f"{median / baseline:.2f}x" if baseline else "-"
-        lines.append(f"| {name} | {', '.join(f'{v:.1f}' for v in values)} | {median:.1f} | {ratio} |")
+        lines.append(
+            f"| {name} | {', '.join(f'{v:.1f}' for v in values)} | {median:.1f} | {ratio} "
+            f"| {update_ms[name]:.2f} | {act_ms[name]:.3f} |"
+        )
+    lines += [
+        "",
+        "'ms per update' is one `train(1, 512)` call (200 calls after the rounds), 'ms per predict' one `predict` of "
+        "a single observation (1000 calls); the rest of an environment step is the simulator, the replay buffer and "
+        "SB3's collection loop.",
+    ]
+    if op_table:
+        title = "Top operators of one QFunctionalTD3 update (torch.profiler, self CPU time over 50 updates):"
+        lines += ["", title, "", op_table]
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
