@@ -2,6 +2,7 @@
 
 import os
 
+import sb3_qfunctional.envs  # noqa: F401  (registers BimodalBandit-v0)
 from sb3_qfunctional.common.bases import FourierBasis, LegendreBasis, PolynomialBasis
 from sb3_qfunctional.common.policies import QFunctionalPolicy
 from sb3_qfunctional.qfunctional import QFunctional

@@ -1,8 +1,9 @@
 """
 The one training loop shared by the Q-functional algorithms.
 
-``QFunctional`` and ``QFunctionalTD3`` differ only in ``_state_value``: how a table of sampled target
-Q-values ``[n_critics, batch, n_bootstrap_samples]`` becomes the bootstrapped value of each next state.
+``QFunctional`` and ``QFunctionalTD3`` differ only in ``_hard_state_value``: how a table of sampled target
+Q-values ``[batch, n_bootstrap_samples]`` (already reduced over the critics) becomes the bootstrapped value of each
+next state. With an entropy coefficient (``ent_coef``), both use the soft value of Eq. 7 instead.
 """
 
 import math
@@ -28,6 +29,7 @@ from sb3_qfunctional.common.policies import (
     check_policy_kwargs,
     check_positive_int,
 )
+from sb3_qfunctional.common.selection import boltzmann_entropy, combine_critics_min, soft_value
 
 SelfBaseQFunctional = TypeVar("SelfBaseQFunctional", bound="BaseQFunctional")
 
@@ -44,6 +46,51 @@ def check_action_space(action_space: spaces.Space) -> spaces.Box:
             f"(low={action_space.low}, high={action_space.high})"
         )
     return action_space
+
+
+def parse_ent_coef(ent_coef: float | str | None) -> tuple[bool, float] | None:
+    """
+    Read an ``ent_coef`` argument: ``None`` (hard max / top-n), a fixed temperature ``> 0``, ``"auto"`` (learned,
+    starting at 1) or ``"auto_<init>"`` (learned, starting at ``init > 0``).
+
+    :return: ``None``, or whether the temperature is learned and its initial value
+    """
+    if ent_coef is None:
+        return None
+    if isinstance(ent_coef, str):
+        if ent_coef == "auto":
+            return True, 1.0
+        prefix, _, init = ent_coef.partition("_")
+        try:
+            value = float(init) if prefix == "auto" else math.nan
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(
+                f"ent_coef={ent_coef!r}: use a number > 0, 'auto' or 'auto_<initial value > 0>' (e.g. 'auto_0.1')"
+            )
+        return True, value
+    if isinstance(ent_coef, bool) or not isinstance(ent_coef, int | float) or not (math.isfinite(ent_coef) and ent_coef > 0):
+        raise ValueError(f"ent_coef must be None, a number > 0, 'auto' or 'auto_<init>', got {ent_coef!r}")
+    return False, float(ent_coef)
+
+
+def check_target_entropy(target_entropy: float | str) -> None:
+    """Raise a ``ValueError`` unless ``target_entropy`` is ``"auto"`` or a finite number."""
+    if target_entropy == "auto":
+        return
+    if isinstance(target_entropy, bool) or not isinstance(target_entropy, int | float) or not math.isfinite(target_entropy):
+        raise ValueError(f"target_entropy must be 'auto' or a finite number, got {target_entropy!r}")
+
+
+def default_target_entropy(action_dim: int, n_action_samples: int) -> float:
+    """
+    ``target_entropy="auto"``: ``d log 2 - log(k) / 2``, the entropy of a softmax that spreads its mass evenly over
+    ``sqrt(k)`` of the ``k`` candidates, halfway (in log scale) between the uniform policy on ``[-1, 1]^d``
+    (``d log 2``) and a single candidate (``d log 2 - log k``), the range the candidate-based estimate can reach.
+    (SAC's ``-d`` is below that range once ``d log 2 - log k > -d``, e.g. for ``d >= 5`` with ``k = 1000``.)
+    """
+    return action_dim * math.log(2.0) - 0.5 * math.log(n_action_samples)
 
 
 class BaseQFunctional(OffPolicyAlgorithm):
@@ -71,6 +118,14 @@ class BaseQFunctional(OffPolicyAlgorithm):
     :param action_noise: an SB3 ``ActionNoise`` that replaces the default Gaussian ``exploration_noise``
     :param n_action_samples: number of sampled candidate actions evaluated to act (Eq. 6)
     :param n_bootstrap_samples: number of sampled candidate actions evaluated for each target value
+    :param ent_coef: entropy regularisation (Eq. 7). ``None`` (default): hard targets and greedy acting. A number
+        ``tau > 0``: the target is the soft value ``tau * log mean exp(Q / tau)`` over the bootstrap samples (after the
+        min over critics) and acting draws a candidate from ``softmax(Q / tau)``, without Gaussian noise unless
+        ``action_noise`` is given. ``"auto"`` / ``"auto_<init>"``: the same, with ``log tau`` learned (like SAC) so
+        that the policy's entropy tracks ``target_entropy``.
+    :param target_entropy: entropy the learned temperature aims for; ``"auto"`` is ``d log 2 - log(n_action_samples) / 2``
+        (see ``default_target_entropy``). Entropies are differential, estimated from the candidates (see
+        ``selection.boltzmann_entropy``).
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
         If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
@@ -113,6 +168,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
         action_noise: ActionNoise | None = None,
         n_action_samples: int = 1000,
         n_bootstrap_samples: int = 1000,
+        ent_coef: float | str | None = None,
+        target_entropy: float | str = "auto",
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -135,9 +192,12 @@ class BaseQFunctional(OffPolicyAlgorithm):
             or not (math.isfinite(exploration_noise) and exploration_noise >= 0)
         ):
             raise ValueError(f"exploration_noise must be a finite number >= 0, got {exploration_noise!r}")
+        parse_ent_coef(ent_coef)
+        check_target_entropy(target_entropy)
         policy_kwargs = {} if policy_kwargs is None else dict(policy_kwargs)
-        if "n_action_samples" in policy_kwargs:
-            raise ValueError("Pass n_action_samples to the algorithm, not in policy_kwargs")
+        for key in ("n_action_samples", "temperature"):
+            if key in policy_kwargs:
+                raise ValueError(f"{key} is set by the algorithm (n_action_samples, ent_coef), not in policy_kwargs")
         if env is not None:
             env = maybe_make_env(env, verbose)
             action_space = check_action_space(env.action_space)
@@ -171,6 +231,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
         )
         self.exploration_noise = float(exploration_noise)
         self._n_action_samples = n_action_samples
+        self.ent_coef = ent_coef
+        self.target_entropy = target_entropy
+        self.log_ent_coef: th.Tensor | None = None
+        self.ent_coef_tensor: th.Tensor | None = None
+        self.ent_coef_optimizer: th.optim.Adam | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -198,7 +263,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
             super()._setup_model()
         finally:
             self.policy_kwargs = user_policy_kwargs
-        if self.action_noise is None and self.exploration_noise > 0:
+        self._setup_ent_coef()
+        if self.action_noise is None and self.exploration_noise > 0 and self.ent_coef is None:
             # Paper Table 2: N(0, 0.05) around the greedy action, in the scaled [-1, 1] space, where SB3 adds it.
             shape = cast(tuple[int, ...], self.action_space.shape)
             self.action_noise = NormalActionNoise(mean=np.zeros(shape), sigma=np.full(shape, self.exploration_noise))
@@ -209,42 +275,81 @@ class BaseQFunctional(OffPolicyAlgorithm):
         self.batch_norm_stats = get_parameters_by_name(self.q_net, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.q_net_target, ["running_"])
 
+    def _setup_ent_coef(self) -> None:
+        """The temperature of the soft variant: a fixed tensor, or a learned ``log tau`` with its optimizer (as SAC)."""
+        parsed = parse_ent_coef(self.ent_coef)
+        if parsed is None:
+            return
+        learned, initial = parsed
+        if self.target_entropy == "auto":
+            self.target_entropy = default_target_entropy(self.policy.action_dim, self.n_action_samples)
+        self.target_entropy = float(self.target_entropy)
+        if learned:
+            self.log_ent_coef = th.log(th.full((1,), initial, device=self.device)).requires_grad_(True)
+            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
+        else:
+            self.ent_coef_tensor = th.tensor(initial, device=self.device)
+        self.policy.temperature.fill_(initial)
+
+    def _current_temperature(self) -> th.Tensor | None:
+        """The entropy coefficient to use now (detached), or ``None`` for the hard variant."""
+        if self.log_ent_coef is not None:
+            return self.log_ent_coef.detach().exp().squeeze()
+        return self.ent_coef_tensor
+
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
         self.q_net_target = self.policy.q_net_target
 
-    def _state_value(self, next_q_values: th.Tensor) -> th.Tensor:
+    def _state_value(self, next_q_values: th.Tensor, temperature: th.Tensor | None = None) -> th.Tensor:
         """
-        The bootstrapped value of each next state from its sampled target Q-values.
+        The bootstrapped value of each next state from its sampled target Q-values: the minimum over the critics
+        (for one critic, its values), then the soft value of Eq. 7 at ``temperature``, or the hard reduction of
+        the algorithm when ``temperature`` is ``None``.
 
         :param next_q_values: ``[n_critics, batch, n_bootstrap_samples]``
+        :param temperature: the entropy coefficient, or ``None``
+        :return: ``[batch]``
+        """
+        q_values = combine_critics_min(next_q_values)
+        if temperature is None:
+            return self._hard_state_value(q_values)
+        return soft_value(q_values, temperature)
+
+    def _hard_state_value(self, q_values: th.Tensor) -> th.Tensor:
+        """
+        :param q_values: ``[batch, n_bootstrap_samples]``, already reduced over the critics
         :return: ``[batch]``
         """
         raise NotImplementedError
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
+        optimizers = [self.policy.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
 
         losses, q_means, target_means = [], [], []
+        entropies, ent_coefs, ent_coef_losses = [], [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # For n-step replay, the discount factor is gamma**n_steps (when no early termination)
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+            temperature = self._current_temperature()
 
             with th.no_grad():
                 # One candidate set shared by the whole batch: target Q is one GEMM [n_critics, B, F] @ [F, K].
                 _, candidate_features = self.policy.sample_candidates(self.n_bootstrap_samples)  # [K, F]
                 next_coefficients = self.q_net_target(replay_data.next_observations)  # [n_critics, B, F]
                 next_q_values = self.policy.evaluate_shared(next_coefficients, candidate_features)  # [n_critics, B, K]
-                next_values = self._state_value(next_q_values).unsqueeze(1)  # [B, 1]
+                next_values = self._state_value(next_q_values, temperature).unsqueeze(1)  # [B, 1]
                 target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values  # [B, 1]
 
+            coefficients = self.q_net(replay_data.observations)  # [n_critics, B, F]
             action_features = self.policy.basis(replay_data.actions)  # [B, F]
-            current_q_values = self.policy.evaluate_paired(
-                self.q_net(replay_data.observations), action_features
-            )  # [n_critics, B]
+            current_q_values = self.policy.evaluate_paired(coefficients, action_features)  # [n_critics, B]
             # Sum over critics of each critic's MSE, as SB3's TD3 does.
             loss = ((current_q_values - target_q_values.T) ** 2).mean(dim=1).sum()
 
@@ -259,12 +364,42 @@ class BaseQFunctional(OffPolicyAlgorithm):
             losses.append(loss.detach())
             q_means.append(current_q_values.detach().mean())
             target_means.append(target_q_values.mean())
+            if temperature is not None:
+                entropy = self._policy_entropy(coefficients.detach(), temperature)  # [B]
+                entropies.append(entropy.mean())
+                ent_coefs.append(temperature)
+                if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                    assert isinstance(self.target_entropy, float)
+                    # As SAC: d loss / d log(tau) = H - H_target, so tau falls while the entropy is above its target.
+                    ent_coef_loss = (self.log_ent_coef * (entropy.mean() - self.target_entropy)).sum()
+                    self.ent_coef_optimizer.zero_grad()
+                    ent_coef_loss.backward()
+                    self.ent_coef_optimizer.step()
+                    ent_coef_losses.append(ent_coef_loss.detach())
+                    self.policy.temperature.copy_(self.log_ent_coef.detach().exp().squeeze())
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if losses:
             self.logger.record("train/critic_loss", th.stack(losses).mean().item())
             self.logger.record("train/q_mean", th.stack(q_means).mean().item())
             self.logger.record("train/target_q_mean", th.stack(target_means).mean().item())
+        if entropies:
+            self.logger.record("train/entropy", th.stack(entropies).mean().item())
+            self.logger.record("train/ent_coef", th.stack(ent_coefs).mean().item())
+        if ent_coef_losses:
+            self.logger.record("train/ent_coef_loss", th.stack(ent_coef_losses).mean().item())
+
+    def _policy_entropy(self, coefficients: th.Tensor, temperature: th.Tensor) -> th.Tensor:
+        """
+        Entropy of the acting policy (Boltzmann over ``n_action_samples`` fresh candidates, for the mean of the
+        critics) at the batch's states.
+
+        :param coefficients: ``[n_critics, B, F]`` (detached)
+        :return: ``[B]``
+        """
+        _, features = self.policy.sample_candidates(self.n_action_samples)
+        q_values = self.policy.evaluate_shared(coefficients.mean(dim=0), features)  # [B, K]
+        return boltzmann_entropy(q_values, temperature, self.policy.action_dim)
 
     def learn(
         self: SelfBaseQFunctional,
@@ -296,4 +431,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "policy.optimizer"], []
+        state_dicts = ["policy", "policy.optimizer"]
+        if self.ent_coef_optimizer is not None:
+            return [*state_dicts, "ent_coef_optimizer"], ["log_ent_coef"]
+        if self.ent_coef_tensor is not None:
+            return state_dicts, ["ent_coef_tensor"]
+        return state_dicts, []

@@ -28,7 +28,7 @@ from torch import nn
 
 from sb3_qfunctional.common.action_bank import DEFAULT_BANK_MEMORY_MB, ActionBank, resolve_bank_size
 from sb3_qfunctional.common.bases import ActionBasis, make_basis
-from sb3_qfunctional.common.selection import greedy_index
+from sb3_qfunctional.common.selection import boltzmann_index, greedy_index
 
 DEFAULT_BASIS = "legendre"
 DEFAULT_RANK = 3
@@ -245,6 +245,9 @@ class QFunctionalPolicy(BasePolicy):
     :param n_action_samples: candidates evaluated to pick an action. ``predict(deterministic=True)`` uses a
         fixed set of this many candidates saved with the policy; otherwise a fresh draw from the bank.
         Change it with ``set_n_action_samples``.
+    :param temperature: Boltzmann temperature of ``predict(deterministic=False)`` (Eq. 7): with ``tau > 0`` one
+        candidate is drawn with probability ``softmax(Q / tau)``; 0 picks the best candidate. It is a buffer of the
+        policy (saved with it); the soft algorithms keep it equal to their entropy coefficient.
     :param bank_size: actions in the precomputed bank; ``None`` for as many as ``bank_memory_mb`` allows,
         up to one million (the authors' size)
     :param bank_memory_mb: memory budget of the bank in MiB (a larger explicit ``bank_size`` is an error)
@@ -262,6 +265,7 @@ class QFunctionalPolicy(BasePolicy):
     q_net_target: CoefficientNetwork
     deterministic_candidates: th.Tensor
     deterministic_features: th.Tensor
+    temperature: th.Tensor
 
     def __init__(
         self,
@@ -275,6 +279,7 @@ class QFunctionalPolicy(BasePolicy):
         activation_fn: type[nn.Module] = nn.Tanh,
         n_critics: int = 1,
         n_action_samples: int = 1000,
+        temperature: float = 0.0,
         bank_size: int | None = None,
         bank_memory_mb: float = DEFAULT_BANK_MEMORY_MB,
         share_features_extractor: bool = False,
@@ -315,6 +320,9 @@ class QFunctionalPolicy(BasePolicy):
         self.register_buffer("deterministic_candidates", self._draw_candidates(self.n_action_samples))
         self.register_buffer("deterministic_features", self.basis(self.deterministic_candidates), persistent=False)
         self.register_load_state_dict_post_hook(QFunctionalPolicy._after_load_state_dict)
+        if not (isinstance(temperature, int | float) and math.isfinite(temperature) and temperature >= 0):
+            raise ValueError(f"temperature must be a finite number >= 0, got {temperature!r}")
+        self.register_buffer("temperature", th.tensor(float(temperature)))
         self._build(lr_schedule)
 
     def _draw_candidates(self, n_samples: int) -> th.Tensor:
@@ -458,8 +466,10 @@ class QFunctionalPolicy(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """
-        Greedy action over the candidates, for the mean of the critics (the mean of their Q is the Q of their
-        mean coefficients, so this costs one GEMM whatever the number of critics).
+        The action for the mean of the critics (the mean of their Q is the Q of their mean coefficients, so this
+        costs one GEMM whatever the number of critics): the best of the fixed candidates when ``deterministic``;
+        otherwise the best of freshly drawn candidates (Eq. 6), or a Boltzmann draw among them when the
+        ``temperature`` is positive (Eq. 7).
 
         :return: actions ``[B, d]`` in ``[-1, 1]``
         """
@@ -468,7 +478,10 @@ class QFunctionalPolicy(BasePolicy):
         else:
             candidates, features = self.sample_candidates(self.n_action_samples)
         coefficients = self.q_net(observation).mean(dim=0)  # [B, F]
-        return candidates[greedy_index(self.evaluate_shared(coefficients, features))]
+        q_values = self.evaluate_shared(coefficients, features)  # [B, K]
+        if not deterministic and self.temperature.item() > 0:
+            return candidates[boltzmann_index(q_values, self.temperature)]
+        return candidates[greedy_index(q_values)]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -482,6 +495,7 @@ class QFunctionalPolicy(BasePolicy):
                 activation_fn=self.activation_fn,
                 n_critics=self.n_critics,
                 n_action_samples=self.n_action_samples,
+                temperature=float(self.temperature),
                 bank_size=self.bank_size,
                 bank_memory_mb=self.bank_memory_mb,
                 share_features_extractor=self.share_features_extractor,

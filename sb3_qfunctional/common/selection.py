@@ -7,6 +7,8 @@ They are small on purpose: a new way to act or to bootstrap is a new function he
 not a new ``train()``.
 """
 
+import math
+
 import torch as th
 
 
@@ -67,3 +69,49 @@ def top_n_mean(q_values: th.Tensor, top_n: int) -> th.Tensor:
     best_columns = table.amax(dim=1).topk(top_n, dim=1, sorted=False).indices  # [batch, top_n]
     candidates = table.gather(2, best_columns.unsqueeze(1).expand(batch_size, top_n, top_n))  # [batch, top_n, top_n]
     return candidates.reshape(batch_size, top_n * top_n).topk(top_n, dim=1, sorted=False).values.mean(dim=1)
+
+
+def soft_value(q_values: th.Tensor, temperature: float | th.Tensor) -> th.Tensor:
+    """
+    Eq. 7, state value under entropy regularisation: ``tau * log(mean_i exp(Q_i / tau))``, computed stably as
+    ``tau * (logsumexp(Q / tau) - log k)``. It lies between the mean and the max of the sampled values and
+    tends to the max as ``tau -> 0``.
+
+    :param q_values: ``[batch, n_samples]``
+    :param temperature: ``tau > 0`` (a float or a scalar tensor)
+    :return: ``[batch]``
+    """
+    n_samples = q_values.shape[1]
+    return temperature * (th.logsumexp(q_values / temperature, dim=1) - math.log(n_samples))
+
+
+def boltzmann_index(q_values: th.Tensor, temperature: float | th.Tensor) -> th.Tensor:
+    """
+    Eq. 7, policy: draw one sampled action per state with probability ``softmax(Q / tau)``, by the Gumbel-max
+    trick (``argmax(Q / tau + Gumbel noise)`` has exactly that distribution), from torch's global generator.
+
+    :param q_values: ``[batch, n_samples]``
+    :param temperature: ``tau > 0``
+    :return: ``[batch]`` (long)
+    """
+    uniform = th.rand_like(q_values).clamp_(min=th.finfo(q_values.dtype).tiny)
+    gumbel = -th.log(-th.log(uniform))
+    return (q_values / temperature + gumbel).argmax(dim=1)
+
+
+def boltzmann_entropy(q_values: th.Tensor, temperature: float | th.Tensor, action_dim: int) -> th.Tensor:
+    """
+    Differential entropy of the Boltzmann policy over ``k`` candidates drawn uniformly from ``[-1, 1]^d``.
+
+    The proposal density is ``2^-d``; with softmax weights ``w_i`` over the ``k`` candidates, the policy's density at
+    ``a_i`` is about ``w_i * k * 2^-d``, so ``H = -E[log p] ~ -sum_i w_i log w_i - log k + d log 2``. It is
+    ``d log 2`` (the uniform distribution on the box) for constant Q and ``d log 2 - log k`` for a one-hot softmax.
+
+    :param q_values: ``[batch, n_samples]``
+    :param temperature: ``tau > 0``
+    :param action_dim: ``d``
+    :return: ``[batch]``
+    """
+    log_weights = th.log_softmax(q_values / temperature, dim=1)
+    discrete_entropy = -(log_weights.exp() * log_weights).sum(dim=1)
+    return discrete_entropy - math.log(q_values.shape[1]) + action_dim * math.log(2.0)

@@ -7,7 +7,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_qfunctional.common.off_policy import BaseQFunctional
 from sb3_qfunctional.common.policies import QFunctionalPolicy, check_positive_int
-from sb3_qfunctional.common.selection import combine_critics_min, top_n_mean
+from sb3_qfunctional.common.selection import top_n_mean
 
 
 class QFunctionalTD3(BaseQFunctional):
@@ -19,7 +19,8 @@ class QFunctionalTD3(BaseQFunctional):
     Paper: "Q-functionals for Value-Based Continuous Control", He, Lobel et al., AAAI 2023
 
     :param top_n: how many of the best sampled target values to average; ``None`` means 1 % of
-        ``n_bootstrap_samples`` (at least 1), i.e. 10 for the default 1000 samples
+        ``n_bootstrap_samples`` (at least 1), i.e. 10 for the default 1000 samples. Unused with ``ent_coef``, where
+        the soft value of Eq. 7 replaces the top-n mean.
     See ``BaseQFunctional`` for the other parameters.
     """
 
@@ -42,6 +43,8 @@ class QFunctionalTD3(BaseQFunctional):
         n_action_samples: int = 1000,
         n_bootstrap_samples: int = 1000,
         top_n: int | None = None,
+        ent_coef: float | str | None = None,
+        target_entropy: float | str = "auto",
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -76,6 +79,8 @@ class QFunctionalTD3(BaseQFunctional):
             action_noise=action_noise,
             n_action_samples=n_action_samples,
             n_bootstrap_samples=n_bootstrap_samples,
+            ent_coef=ent_coef,
+            target_entropy=target_entropy,
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,
@@ -89,6 +94,6 @@ class QFunctionalTD3(BaseQFunctional):
             _init_setup_model=_init_setup_model,
         )
 
-    def _state_value(self, next_q_values: th.Tensor) -> th.Tensor:
-        # Min over the critics first, then Eq. 8: the mean of the top-n of k sampled values
-        return top_n_mean(combine_critics_min(next_q_values), self.top_n)
+    def _hard_state_value(self, q_values: th.Tensor) -> th.Tensor:
+        # After the min over the critics, Eq. 8: the mean of the top-n of k sampled values
+        return top_n_mean(q_values, self.top_n)

@@ -1,0 +1,10 @@
+"""Environments of this package; importing it registers them with Gymnasium."""
+
+import gymnasium as gym
+
+from sb3_qfunctional.envs.bandit import BimodalBandit, bandit_reward, optimal_soft_policy
+
+if "BimodalBandit-v0" not in gym.registry:
+    gym.register(id="BimodalBandit-v0", entry_point="sb3_qfunctional.envs.bandit:BimodalBandit")
+
+__all__ = ["BimodalBandit", "bandit_reward", "optimal_soft_policy"]
