@@ -305,7 +305,7 @@ class TestBadInput:
             QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(bank_size=10**6))
 
     def test_n_action_samples_belongs_to_the_algorithm(self):
-        with pytest.raises(ValueError, match="Pass n_action_samples to the algorithm"):
+        with pytest.raises(ValueError, match="n_action_samples is set by the algorithm"):
             QFunctional("QFPolicy", "Pendulum-v1", policy_kwargs=dict(n_action_samples=10))
 
     def test_q_values_with_wrong_action_dimension(self):
