@@ -225,3 +225,10 @@ def test_soft_qfunctional_learns_both_modes_of_the_bandit():
     near_left = np.mean(np.abs(actions + 0.5) < 0.25)
     near_right = np.mean(np.abs(actions - 0.5) < 0.25)
     assert near_left > 0.2 and near_right > 0.2
+
+
+def test_soft_td3_analogue_trains_with_a_learned_temperature_on_several_envs():
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", ent_coef="auto", **SMALL)
+    model.learn(150)
+    assert model.policy.temperature.item() != 1.0 and model.log_ent_coef is not None
+    assert model.policy.n_critics == 2
