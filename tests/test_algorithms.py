@@ -272,7 +272,7 @@ class TestBadInput:
             QFunctionalTD3("QFPolicy", "Pendulum-v1", policy_kwargs=dict(basis="wavelet"))
 
     def test_rank_below_one(self):
-        with pytest.raises(ValueError, match="rank must be an integer >= 1"):
+        with pytest.raises(ValueError, match="rank must be a positive integer, got 0"):
             QFunctional("QFPolicy", "Pendulum-v1", policy_kwargs=dict(rank=0))
 
     @pytest.mark.parametrize("top_n", [0, -3, 1001, 2.5])
@@ -304,6 +304,26 @@ class TestBadInput:
         with pytest.raises(ValueError, match="more than bank_memory_mb"):
             QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(bank_size=10**6))
 
+    @pytest.mark.parametrize(
+        ("policy_kwargs", "match"),
+        [
+            (dict(net_arch=dict(pi=[64], qf=[64])), "net_arch must be a list"),
+            (dict(net_arch=[64, 0]), "net_arch layer size"),
+            (dict(activation_fn="tanh"), "activation_fn must be an nn.Module class"),
+            (dict(bank_memory_mb="big"), "bank_memory_mb must be a finite number > 0"),
+            (dict(bank_memory_mb=float("inf")), "bank_memory_mb must be a finite number > 0"),
+            (dict(scale_power="2"), "scale_power must be a finite number >= 0"),
+            (dict(rank=True), "rank"),
+        ],
+    )
+    def test_bad_policy_kwargs_are_clear_errors(self, policy_kwargs, match):
+        with pytest.raises(ValueError, match=match):
+            QFunctionalTD3("QFPolicy", "Pendulum-v1", policy_kwargs=policy_kwargs)
+
+    def test_numpy_integers_are_accepted(self):
+        model = QFunctionalTD3("QFPolicy", "Pendulum-v1", top_n=np.int64(5), **fast(policy_kwargs=dict(rank=np.int64(2))))
+        assert model.policy.basis.rank == 2 and model.top_n == 5
+
     def test_n_action_samples_belongs_to_the_algorithm(self):
         with pytest.raises(ValueError, match="n_action_samples is set by the algorithm"):
             QFunctional("QFPolicy", "Pendulum-v1", policy_kwargs=dict(n_action_samples=10))
@@ -323,3 +343,31 @@ def test_train_command_trains_saves_and_evaluates(tmp_path, capsys):
     assert (tmp_path / "final_model.zip").exists() and (tmp_path / "best_model.zip").exists()
     assert "deterministic return over 1 episodes" in capsys.readouterr().out
     assert QFunctionalTD3.load(tmp_path / "final_model").num_timesteps == 300
+
+
+def test_policy_level_sample_count_change_is_saved_and_loaded(tmp_path):
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", n_action_samples=100, **fast())
+    model.policy.set_n_action_samples(23)  # directly on the policy, bypassing the algorithm
+    assert model.n_action_samples == 23
+    observations = np.zeros((4, 3), dtype=np.float32)
+    before = model.predict(observations, deterministic=True)[0]
+    model.save(tmp_path / "model")
+    loaded = QFunctionalTD3.load(tmp_path / "model")
+    assert loaded.n_action_samples == 23
+    assert np.array_equal(loaded.predict(observations, deterministic=True)[0], before)
+
+
+def test_load_applies_an_n_action_samples_keyword(tmp_path):
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", n_action_samples=100, **fast())
+    model.save(tmp_path / "model")
+    loaded = QFunctionalTD3.load(tmp_path / "model", n_action_samples=250)
+    assert loaded.n_action_samples == 250 and loaded.policy.deterministic_candidates.shape == (250, 1)
+
+
+def test_a_saved_high_dimensional_model_loads_with_its_env(tmp_path):
+    # Rank 2 with 80 action dimensions fits the budget; the defaults (rank 3) would not: load must not re-check them.
+    env = QuadraticBandit(action_dim=80)
+    model = QFunctional("QFPolicy", env, **fast(policy_kwargs=dict(rank=2, bank_size=None)))
+    model.save(tmp_path / "model")
+    loaded = QFunctional.load(tmp_path / "model", env=env)
+    assert loaded.policy.basis.rank == 2

@@ -136,6 +136,12 @@ def test_rank_must_be_a_positive_integer(rank):
         LegendreBasis(2, rank)
 
 
+def test_action_dim_must_be_a_positive_integer():
+    for bad in (0, True, 2.0):
+        with pytest.raises(ValueError, match="action_dim"):
+            LegendreBasis(bad, 2)
+
+
 def test_negative_scale_power_is_rejected():
     with pytest.raises(ValueError, match="scale_power"):
         FourierBasis(2, 2, scale_power=-1.0)

@@ -125,7 +125,7 @@ def test_bank_is_sized_by_the_memory_budget():
         resolve_bank_size(basis, 100_000, 256, 1000)
     with pytest.raises(ValueError, match="at least 1000 actions"):
         resolve_bank_size(basis, None, 1, 1000)
-    with pytest.raises(ValueError, match="bank_memory_mb must be positive"):
+    with pytest.raises(ValueError, match="bank_memory_mb must be a finite number > 0"):
         resolve_bank_size(basis, None, 0, 1000)
     with pytest.raises(ValueError, match="bank_size"):
         resolve_bank_size(basis, 0, 256, 1000)

@@ -12,6 +12,7 @@ import torch as th
 from torch import nn
 
 from sb3_qfunctional.common.bases import ActionBasis
+from sb3_qfunctional.common.validation import check_finite_number, check_positive_int
 
 #: The authors' bank size, used when the memory budget allows it.
 MAX_BANK_SIZE = 1_000_000
@@ -38,15 +39,13 @@ def resolve_bank_size(basis: ActionBasis, bank_size: int | None, bank_memory_mb:
     :param min_size: the bank must hold at least this many actions (the largest number of candidates drawn at once)
     :return: the bank size
     """
-    if not bank_memory_mb > 0:
-        raise ValueError(f"bank_memory_mb must be positive, got {bank_memory_mb!r}")
+    bank_memory_mb = check_finite_number("bank_memory_mb", bank_memory_mb, minimum=0.0, strictly=True)
     entry = bytes_per_bank_entry(basis)
     fits = int(bank_memory_mb * 2**20 // entry)
     if bank_size is None:
         size = min(MAX_BANK_SIZE, fits)
     else:
-        if isinstance(bank_size, bool) or not isinstance(bank_size, int) or bank_size < 1:
-            raise ValueError(f"bank_size must be a positive integer or None, got {bank_size!r}")
+        bank_size = check_positive_int("bank_size (or None)", bank_size)
         if bank_size > fits:
             raise ValueError(
                 f"A bank of {bank_size} actions with {basis.n_features} features each needs "

@@ -17,6 +17,8 @@ import math
 import torch as th
 from torch import nn
 
+from sb3_qfunctional.common.validation import check_finite_number, check_positive_int
+
 
 def total_degree_multi_indices(action_dim: int, rank: int) -> list[tuple[int, ...]]:
     """
@@ -61,22 +63,16 @@ class ActionBasis(nn.Module):
 
     def __init__(self, action_dim: int, rank: int = 3, scale_power: float = 2.0):
         super().__init__()
-        if not isinstance(action_dim, int) or action_dim < 1:
-            raise ValueError(f"action_dim must be a positive integer, got {action_dim!r}")
-        if not isinstance(rank, int) or isinstance(rank, bool) or rank < 1:
-            raise ValueError(f"rank must be an integer >= 1, got {rank!r}")
-        if not math.isfinite(scale_power) or scale_power < 0:
-            raise ValueError(f"scale_power must be a finite number >= 0, got {scale_power!r}")
-        self.action_dim = action_dim
-        self.rank = rank
-        self.scale_power = float(scale_power)
-        indices = th.tensor(total_degree_multi_indices(action_dim, rank), dtype=th.long)  # [n_terms, d]
+        self.action_dim = check_positive_int("action_dim", action_dim)
+        self.rank = check_positive_int("rank", rank)
+        self.scale_power = check_finite_number("scale_power", scale_power, minimum=0.0)
+        indices = th.tensor(total_degree_multi_indices(self.action_dim, self.rank), dtype=th.long)  # [n_terms, d]
         norms = indices.double().norm(dim=1)
         norms[norms == 0] = 1.0  # the constant term is divided by 1
         scale = (1.0 / norms**self.scale_power).float()  # [n_terms]
         self.register_buffer("multi_indices", indices, persistent=False)
         # Position of (dimension j, degree c_j) in the flattened [d * (rank + 1)] table of 1-D values.
-        flat_indices = (th.arange(action_dim) * (rank + 1) + indices).reshape(-1)  # [n_terms * d]
+        flat_indices = (th.arange(self.action_dim) * (self.rank + 1) + indices).reshape(-1)  # [n_terms * d]
         self.register_buffer("flat_indices", flat_indices, persistent=False)
         self.register_buffer("scale", self._expand_scale(scale), persistent=False)
 

@@ -6,7 +6,9 @@ Q-values ``[batch, n_bootstrap_samples]`` (already reduced over the critics) bec
 next state. With an entropy coefficient (``ent_coef``), both use the soft value of Eq. 7 instead.
 """
 
+import io
 import math
+import pathlib
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
@@ -27,8 +29,8 @@ from sb3_qfunctional.common.policies import (
     MultiInputPolicy,
     QFunctionalPolicy,
     check_policy_kwargs,
-    check_positive_int,
 )
+from sb3_qfunctional.common.validation import check_finite_number, check_positive_int
 from sb3_qfunctional.common.selection import boltzmann_entropy, combine_critics_min, soft_value
 
 SelfBaseQFunctional = TypeVar("SelfBaseQFunctional", bound="BaseQFunctional")
@@ -124,7 +126,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ``action_noise`` is given. ``"auto"`` / ``"auto_<init>"``: the same, with ``log tau`` learned (like SAC) so
         that the policy's entropy tracks ``target_entropy``.
     :param target_entropy: entropy the learned temperature aims for; ``"auto"`` is ``d log 2 - log(n_action_samples) / 2``
-        (see ``default_target_entropy``). Entropies are differential, estimated from the candidates (see
+        (see ``default_target_entropy``), resolved when the model is built (it does not follow a later change of
+        ``n_action_samples``). Entropies are differential, estimated from the candidates (see
         ``selection.boltzmann_entropy``).
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
         If ``None``, it will be automatically selected.
@@ -186,12 +189,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         # buffer would be allocated before the policy could complain about the basis).
         n_action_samples = check_positive_int("n_action_samples", n_action_samples)
         self.n_bootstrap_samples = check_positive_int("n_bootstrap_samples", n_bootstrap_samples)
-        if (
-            isinstance(exploration_noise, bool)
-            or not isinstance(exploration_noise, int | float)
-            or not (math.isfinite(exploration_noise) and exploration_noise >= 0)
-        ):
-            raise ValueError(f"exploration_noise must be a finite number >= 0, got {exploration_noise!r}")
+        exploration_noise = check_finite_number("exploration_noise", exploration_noise, minimum=0.0)
         parse_ent_coef(ent_coef)
         check_target_entropy(target_entropy)
         policy_kwargs = {} if policy_kwargs is None else dict(policy_kwargs)
@@ -201,7 +199,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
         if env is not None:
             env = maybe_make_env(env, verbose)
             action_space = check_action_space(env.action_space)
-            check_policy_kwargs(action_space, policy_kwargs, max(n_action_samples, self.n_bootstrap_samples))
+            if _init_setup_model:  # (load() builds with default arguments first, then restores the saved ones)
+                check_policy_kwargs(action_space, policy_kwargs, max(n_action_samples, self.n_bootstrap_samples))
 
         super().__init__(
             policy,
@@ -229,7 +228,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
             supported_action_spaces=(spaces.Box,),
             support_multi_env=True,
         )
-        self.exploration_noise = float(exploration_noise)
+        self.exploration_noise = exploration_noise
         self._n_action_samples = n_action_samples
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
@@ -241,14 +240,36 @@ class BaseQFunctional(OffPolicyAlgorithm):
 
     @property
     def n_action_samples(self) -> int:
-        """Number of sampled candidates evaluated to act; setting it also updates the policy."""
-        return self._n_action_samples
+        """
+        Number of sampled candidates evaluated to act (the policy's, once it exists); setting it updates the policy
+        and redraws its fixed deterministic candidate set. ``load(path, n_action_samples=k)`` sets it after loading.
+        """
+        policy = getattr(self, "policy", None)
+        return self._n_action_samples if policy is None else policy.n_action_samples
 
     @n_action_samples.setter
     def n_action_samples(self, value: int) -> None:
         self._n_action_samples = check_positive_int("n_action_samples", value)
         if getattr(self, "policy", None) is not None:
             self.policy.set_n_action_samples(self._n_action_samples)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfBaseQFunctional],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfBaseQFunctional:
+        """SB3's ``load``; an ``n_action_samples`` keyword is applied after the saved policy is restored."""
+        n_action_samples = kwargs.pop("n_action_samples", None)
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if n_action_samples is not None:
+            model.n_action_samples = n_action_samples
+        return model
 
     def _setup_model(self) -> None:
         # The policy is built from the user's policy_kwargs plus what the algorithm owns; the user's

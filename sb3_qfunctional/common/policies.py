@@ -29,17 +29,11 @@ from torch import nn
 from sb3_qfunctional.common.action_bank import DEFAULT_BANK_MEMORY_MB, ActionBank, resolve_bank_size
 from sb3_qfunctional.common.bases import ActionBasis, make_basis
 from sb3_qfunctional.common.selection import boltzmann_index, greedy_index
+from sb3_qfunctional.common.validation import check_finite_number, check_positive_int
 
 DEFAULT_BASIS = "legendre"
 DEFAULT_RANK = 3
 DEFAULT_SCALE_POWER = 2.0
-
-
-def check_positive_int(name: str, value: Any) -> int:
-    """Return ``value`` if it is a positive integer (numpy integers included), else raise a ``ValueError``."""
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
 
 
 def build_basis(basis: str | ActionBasis, action_dim: int, rank: int, scale_power: float | None) -> ActionBasis:
@@ -78,6 +72,25 @@ def check_policy_kwargs(action_space: spaces.Box, policy_kwargs: dict[str, Any],
         min_bank_size,
     )
     check_positive_int("n_critics", policy_kwargs.get("n_critics", 1))
+    check_network(policy_kwargs.get("net_arch"), policy_kwargs.get("activation_fn", nn.Tanh))
+
+
+def check_network(net_arch: Any, activation_fn: Any) -> list[int]:
+    """
+    Validate the coefficient network's architecture; returns ``net_arch`` as a list (``[256, 256]`` for ``None``).
+
+    :param net_arch: a list of positive hidden-layer sizes (the coefficient networks are the only networks, so SB3's
+        ``dict(pi=..., qf=...)`` form does not apply)
+    :param activation_fn: an ``nn.Module`` class such as ``nn.Tanh``
+    """
+    if net_arch is None:
+        net_arch = [256, 256]
+    if isinstance(net_arch, dict) or not isinstance(net_arch, list | tuple):
+        raise ValueError(f"net_arch must be a list of hidden layer sizes (there is no actor), got {net_arch!r}")
+    layers = [check_positive_int("each net_arch layer size", size) for size in net_arch]
+    if not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
+        raise ValueError(f"activation_fn must be an nn.Module class such as nn.Tanh, got {activation_fn!r}")
+    return layers
 
 
 class EnsembleLinear(nn.Module):
@@ -257,7 +270,8 @@ class QFunctionalPolicy(BasePolicy):
     :param normalize_images: Whether to normalize images or not, dividing by 255.0
     :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer.
-        For Adam and AdamW, ``fused=True`` is added unless ``fused`` or ``foreach`` is given.
+        For Adam and AdamW, ``fused=True`` is added unless ``fused``, ``foreach`` or ``differentiable`` is given
+        (pass ``fused=False`` on a device without a fused Adam kernel).
     """
 
     action_space: spaces.Box
@@ -306,7 +320,7 @@ class QFunctionalPolicy(BasePolicy):
         self.rank = rank
         self.scale_power = scale_power
         self.basis = build_basis(basis, self.action_dim, rank, scale_power)
-        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
+        self.net_arch = check_network(net_arch, activation_fn)
         self.activation_fn = activation_fn
         self.n_critics = check_positive_int("n_critics", n_critics)
         self.n_action_samples = check_positive_int("n_action_samples", n_action_samples)
@@ -319,14 +333,22 @@ class QFunctionalPolicy(BasePolicy):
         # derived, so they are recomputed after loading instead of saved.
         self.register_buffer("deterministic_candidates", self._draw_candidates(self.n_action_samples))
         self.register_buffer("deterministic_features", self.basis(self.deterministic_candidates), persistent=False)
+        self.register_load_state_dict_pre_hook(QFunctionalPolicy._before_load_state_dict)
         self.register_load_state_dict_post_hook(QFunctionalPolicy._after_load_state_dict)
-        if not (isinstance(temperature, int | float) and math.isfinite(temperature) and temperature >= 0):
-            raise ValueError(f"temperature must be a finite number >= 0, got {temperature!r}")
-        self.register_buffer("temperature", th.tensor(float(temperature)))
+        self.register_buffer("temperature", th.tensor(check_finite_number("temperature", temperature, minimum=0.0)))
         self._build(lr_schedule)
 
     def _draw_candidates(self, n_samples: int) -> th.Tensor:
         return th.rand(n_samples, self.action_dim, device=self.basis.scale.device) * 2 - 1
+
+    @staticmethod
+    def _before_load_state_dict(module: nn.Module, state_dict: dict[str, Any], prefix: str, *_args: Any) -> None:
+        # The saved candidate set decides n_action_samples (it may have been changed with set_n_action_samples).
+        assert isinstance(module, QFunctionalPolicy)
+        saved = state_dict.get(prefix + "deterministic_candidates")
+        if saved is not None and saved.shape != module.deterministic_candidates.shape:
+            module.n_action_samples = check_positive_int("n_action_samples", saved.shape[0])
+            module.deterministic_candidates = module.deterministic_candidates.new_empty(saved.shape)
 
     @staticmethod
     def _after_load_state_dict(module: nn.Module, _incompatible_keys: Any) -> None:
@@ -343,7 +365,8 @@ class QFunctionalPolicy(BasePolicy):
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.set_training_mode(False)
         optimizer_kwargs = dict(self.optimizer_kwargs)
-        if self.optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
+        user_choice = {"fused", "foreach", "differentiable"} & set(optimizer_kwargs)
+        if self.optimizer_class in (th.optim.Adam, th.optim.AdamW) and not user_choice:
             # The fused kernel does the same update as the default loop, ~3x faster on CPU for these networks.
             optimizer_kwargs["fused"] = True
         self.optimizer = self.optimizer_class(  # type: ignore[call-arg]

@@ -6,7 +6,8 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_qfunctional.common.off_policy import BaseQFunctional
-from sb3_qfunctional.common.policies import QFunctionalPolicy, check_positive_int
+from sb3_qfunctional.common.policies import QFunctionalPolicy
+from sb3_qfunctional.common.validation import check_positive_int
 from sb3_qfunctional.common.selection import top_n_mean
 
 

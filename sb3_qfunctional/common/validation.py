@@ -1,0 +1,27 @@
+"""Argument checks shared by the package: a clear ``ValueError`` instead of a traceback from deep inside torch."""
+
+import math
+from typing import Any
+
+import numpy as np
+
+
+def check_positive_int(name: str, value: Any) -> int:
+    """Return ``value`` as an ``int`` if it is a positive integer (numpy integers included), else raise a ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def check_finite_number(name: str, value: Any, minimum: float | None = None, strictly: bool = False) -> float:
+    """
+    Return ``value`` as a ``float`` if it is a finite real number (not a bool), at least ``minimum``
+    (or above it when ``strictly``), else raise a ``ValueError``.
+    """
+    valid = not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating) and math.isfinite(value)
+    if valid and minimum is not None:
+        valid = value > minimum if strictly else value >= minimum
+    if not valid:
+        bound = "" if minimum is None else f" {'>' if strictly else '>='} {minimum:g}"
+        raise ValueError(f"{name} must be a finite number{bound}, got {value!r}")
+    return float(value)
