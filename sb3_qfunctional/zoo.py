@@ -1,0 +1,87 @@
+"""
+RL Zoo with the Q-functional algorithms: ``python -m sb3_qfunctional.zoo <script> [zoo flags]``, or the console
+script ``sb3-qfunctional-zoo``.
+
+``<script>`` is ``train``, ``enjoy``, ``record_video``, ``plots`` (the zoo's ``plot_train``), ``all_plots`` or
+``plot_from_file``; every flag is the zoo's own. This module only adds ``qfunctional`` and ``qfunctional_td3`` to the
+zoo's algorithm and hyperparameter-sampler tables, and, for ``train`` without ``--conf-file``, points the zoo at this
+package's ``hyperparams/{algo}.yml`` (the paper's settings, also for the ``td3``, ``ddpg`` and ``sac`` baselines).
+"""
+
+import runpy
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from sb3_qfunctional.qfunctional import QFunctional
+from sb3_qfunctional.qfunctional_td3 import QFunctionalTD3
+
+#: This package's hyperparameter files, one per algorithm (shipped as package data).
+HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
+
+
+def register() -> None:
+    """Add the Q-functional algorithms and their Optuna samplers to RL Zoo's tables (idempotent)."""
+    from rl_zoo3 import hyperparams_opt, utils
+
+    from sb3_qfunctional.hyperparams_opt import sample_qfunctional_params, sample_qfunctional_td3_params
+
+    utils.ALGOS["qfunctional"] = QFunctional
+    utils.ALGOS["qfunctional_td3"] = QFunctionalTD3
+    hyperparams_opt.HYPERPARAMS_SAMPLER["qfunctional"] = sample_qfunctional_params
+    hyperparams_opt.HYPERPARAMS_SAMPLER["qfunctional_td3"] = sample_qfunctional_td3_params
+
+
+def with_default_conf_file(argv: list[str]) -> list[str]:
+    """
+    ``train`` arguments with ``--conf-file`` set to this package's YAML for ``--algo`` when the user gave none
+    and the package has one (otherwise the zoo's own lookup applies).
+    """
+    if any(arg in ("--conf-file", "-conf") or arg.startswith("--conf-file=") for arg in argv):
+        return argv
+    algo = "ppo"  # the zoo's default
+    for index, arg in enumerate(argv):
+        if arg == "--algo" and index + 1 < len(argv):
+            algo = argv[index + 1]
+        elif arg.startswith("--algo="):
+            algo = arg.split("=", 1)[1]
+    conf_file = HYPERPARAMS_DIR / f"{algo}.yml"
+    return [*argv, "--conf-file", str(conf_file)] if conf_file.is_file() else argv
+
+
+def _scripts() -> dict[str, Callable[[], None]]:
+    from rl_zoo3.enjoy import enjoy
+    from rl_zoo3.plots import all_plots, plot_from_file, plot_train
+    from rl_zoo3.train import train
+
+    def record_video() -> None:
+        # The zoo's record_video is a script without a function: run it as __main__.
+        runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+
+    return {
+        "train": train,
+        "enjoy": enjoy,
+        "record_video": record_video,
+        "plots": plot_train,
+        "plot_train": plot_train,
+        "all_plots": all_plots,
+        "plot_from_file": plot_from_file,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run one of the zoo's scripts with the Q-functional algorithms available."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    register()
+    scripts = _scripts()
+    if not argv or argv[0] not in scripts:
+        raise SystemExit(f"usage: python -m sb3_qfunctional.zoo {{{','.join(scripts)}}} [RL Zoo flags]")
+    script, arguments = argv[0], argv[1:]
+    if script == "train":
+        arguments = with_default_conf_file(arguments)
+    sys.argv = [f"sb3_qfunctional.zoo {script}", *arguments]
+    scripts[script]()
+
+
+if __name__ == "__main__":
+    main()

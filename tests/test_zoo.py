@@ -1,0 +1,150 @@
+"""RL Zoo integration: the entry module, this package's YAMLs, --optimize with several workers."""
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+
+from sb3_qfunctional import QFunctional, QFunctionalTD3
+from sb3_qfunctional.zoo import HYPERPARAMS_DIR, main, register, with_default_conf_file
+
+ALGOS = ["qfunctional", "qfunctional_td3", "td3", "ddpg", "sac"]
+PAPER_TASKS = [
+    "Pendulum-v1",
+    "Reacher-v5",
+    "LunarLanderContinuous-v3",
+    "BipedalWalker-v3",
+    "Hopper-v5",
+    "Walker2d-v5",
+    "Ant-v5",
+    "Humanoid-v5",
+    "HalfCheetah-v5",
+]
+TINY = ["-params", "learning_starts:50", "batch_size:32", "buffer_size:2000", "n_action_samples:50", "n_bootstrap_samples:50"]
+
+
+def test_register_adds_both_algorithms_and_their_samplers():
+    register()
+    from rl_zoo3 import hyperparams_opt, utils
+
+    assert utils.ALGOS["qfunctional"] is QFunctional and utils.ALGOS["qfunctional_td3"] is QFunctionalTD3
+    assert {"qfunctional", "qfunctional_td3"} <= set(hyperparams_opt.HYPERPARAMS_SAMPLER)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_each_yaml_covers_the_paper_tasks_and_says_where_its_numbers_come_from(algo):
+    path = HYPERPARAMS_DIR / f"{algo}.yml"
+    text = path.read_text()
+    assert text.startswith("# ") and "Table" in text.split("\n\n")[0]
+    assert sorted(yaml.safe_load(text)) == sorted(PAPER_TASKS)
+
+
+@pytest.mark.parametrize("env_id", PAPER_TASKS)
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_yaml_entry_builds_through_the_zoo_and_takes_a_step(algo, env_id, tmp_path):
+    register()
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    manager = ExperimentManager(
+        argparse.Namespace(),
+        algo,
+        env_id,
+        str(tmp_path),
+        n_timesteps=1,
+        eval_freq=-1,
+        config=str(HYPERPARAMS_DIR / f"{algo}.yml"),
+        verbose=0,
+        hyperparams={"learning_starts": 0, "buffer_size": 1000},  # small, so that 45 models fit in a test run
+    )
+    model, _ = manager.setup_experiment()  # type: ignore[misc]
+    # An unknown key would have failed in the algorithm's constructor above.
+    model.learn(1)
+    assert model.num_timesteps == 1
+
+
+def test_default_conf_file_is_this_packages_yaml_unless_given():
+    assert with_default_conf_file(["--algo", "td3", "--env", "Hopper-v5"])[-1] == str(HYPERPARAMS_DIR / "td3.yml")
+    assert with_default_conf_file(["--algo=qfunctional"])[-1] == str(HYPERPARAMS_DIR / "qfunctional.yml")
+    assert with_default_conf_file(["--algo", "td3", "--conf-file", "mine.yml"]) == ["--algo", "td3", "--conf-file", "mine.yml"]
+    assert with_default_conf_file(["--algo", "ppo"]) == ["--algo", "ppo"]  # no YAML of ours: the zoo's own
+
+
+@pytest.mark.parametrize("algo", ["qfunctional", "qfunctional_td3"])
+def test_zoo_train_then_enjoy(algo, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    main(["train", "--algo", algo, "--env", "Pendulum-v1", "-n", "300", "--eval-freq", "-1", "-f", "logs", *TINY])
+    run = tmp_path / "logs" / algo / "Pendulum-v1_1"
+    assert (run / "Pendulum-v1.zip").exists()
+    config = (run / "Pendulum-v1" / "config.yml").read_text()
+    assert "ClipReward" in config and "legendre" in config  # from this package's YAML
+    main(["enjoy", "--algo", algo, "--env", "Pendulum-v1", "-f", "logs", "--no-render", "-n", "50"])
+
+
+def test_conf_file_overrides_the_packages_yaml(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine.yml").write_text(
+        "Pendulum-v1:\n  n_timesteps: 200\n  policy: 'QFPolicy'\n  learning_starts: 50\n  batch_size: 16\n"
+        "  n_action_samples: 37\n  policy_kwargs: \"dict(basis='fourier', rank=2, net_arch=[16])\"\n"
+    )
+    main(
+        [
+            "train",
+            "--algo",
+            "qfunctional",
+            "--env",
+            "Pendulum-v1",
+            "--eval-freq",
+            "-1",
+            "-f",
+            "logs",
+            "--conf-file",
+            "mine.yml",
+        ]
+    )
+    model = QFunctional.load(tmp_path / "logs" / "qfunctional" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    assert model.n_action_samples == 37 and model.policy.basis.name == "fourier" and model.num_timesteps == 200
+
+
+def test_discrete_action_env_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "cartpole.yml").write_text("CartPole-v1:\n  n_timesteps: 100\n  policy: 'QFPolicy'\n")
+    with pytest.raises(ValueError, match=r"need a gymnasium.spaces.Box, got Discrete\(2\)"):
+        main(["train", "--algo", "qfunctional", "--env", "CartPole-v1", "-f", "logs", "--conf-file", "cartpole.yml"])
+
+
+def test_unknown_script_is_a_usage_error():
+    with pytest.raises(SystemExit, match="usage"):
+        main(["fly"])
+
+
+def test_two_workers_share_one_optuna_study(tmp_path):
+    storage = tmp_path / "tune.log"  # a JournalStorage file, as rl_zoo3 reads a path ending in .log
+    command = [sys.executable, "-m", "sb3_qfunctional.zoo", "train", "--algo", "qfunctional_td3", "--env", "Pendulum-v1"]
+    command += ["-n", "200", "--optimize", "--n-trials", "2", "--n-jobs", "1", "--storage", str(storage)]
+    command += ["--study-name", "shared", "--n-evaluations", "1", "--eval-episodes", "1", "-f", str(tmp_path / "logs")]
+    command += ["-params", "learning_starts:50", "buffer_size:2000"]
+    workers = [
+        subprocess.Popen([*command, "--seed", str(seed)], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        for seed in (1, 2)
+    ]
+    for worker in workers:
+        _, stderr = worker.communicate(timeout=600)
+        assert worker.returncode == 0, stderr.decode()[-2000:]
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    study = optuna.load_study(study_name="shared", storage=JournalStorage(JournalFileBackend(str(storage))))
+    finished = [trial for trial in study.trials if trial.state == optuna.trial.TrialState.COMPLETE]
+    assert len(finished) == 4  # 2 trials from each worker
+    assert len(list((tmp_path / "logs" / "qfunctional_td3").glob("report_*.csv"))) == 2  # one report per worker
+
+
+def test_console_script_is_installed():
+    script = Path(sys.executable).parent / "sb3-qfunctional-zoo"
+    assert script.exists()
+    result = subprocess.run([str(script), "fly"], capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0 and "usage" in result.stderr
