@@ -148,3 +148,20 @@ def test_console_script_is_installed():
     assert script.exists()
     result = subprocess.run([str(script), "fly"], capture_output=True, text=True, timeout=120)
     assert result.returncode != 0 and "usage" in result.stderr
+
+
+def test_compare_tool_writes_curves_table_and_speeds(tmp_path):
+    from sb3_qfunctional.compare import main as compare
+
+    arguments = ["--env", "Pendulum-v1", "--algos", "qfunctional", "td3", "--seeds", "2", "--steps", "300"]
+    arguments += ["--eval-freq", "100", "--eval-episodes", "1", "--params", "learning_starts:100", "batch_size:32"]
+    report = compare(
+        [*arguments, "--bootstrap-reps", "50", "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path / "out")]
+    )
+    text = report.read_text()
+    assert "| algorithm | final return, mean ± std | IQM [95 % bootstrap CI] | env steps/s |" in text
+    assert text.count("\n| qfunctional |") == 1 and text.count("\n| td3 |") == 1
+    assert "did not finish" not in text
+    assert (tmp_path / "out" / "compare_Pendulum-v1_300.png").stat().st_size > 10_000
+    rows = (tmp_path / "out" / "compare_Pendulum-v1_300.csv").read_text().splitlines()
+    assert rows[0] == "algo,seed,timesteps,mean_return" and len(rows) == 1 + 2 * 2 * 3  # 2 algos x 2 seeds x 3 evaluations
