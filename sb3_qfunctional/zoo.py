@@ -8,6 +8,7 @@ zoo's algorithm and hyperparameter-sampler tables, and, for ``train`` without ``
 package's ``hyperparams/{algo}.yml`` (the paper's settings, also for the ``td3``, ``ddpg`` and ``sac`` baselines).
 """
 
+import importlib
 import runpy
 import sys
 from collections.abc import Callable
@@ -49,38 +50,42 @@ def with_default_conf_file(argv: list[str]) -> list[str]:
     return [*argv, "--conf-file", str(conf_file)] if conf_file.is_file() else argv
 
 
-def _scripts() -> dict[str, Callable[[], None]]:
-    from rl_zoo3.enjoy import enjoy
-    from rl_zoo3.plots import all_plots, plot_from_file, plot_train
-    from rl_zoo3.train import train
+def _zoo_function(module: str, name: str) -> Callable[[], None]:
+    """One of the zoo's script functions, imported only when it runs (its plots need scipy and seaborn)."""
 
-    def record_video() -> None:
-        # The zoo's record_video is a script without a function: run it as __main__.
-        runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+    def run() -> None:
+        getattr(importlib.import_module(module), name)()
 
-    return {
-        "train": train,
-        "enjoy": enjoy,
-        "record_video": record_video,
-        "plots": plot_train,
-        "plot_train": plot_train,
-        "all_plots": all_plots,
-        "plot_from_file": plot_from_file,
-    }
+    return run
+
+
+def _run_record_video() -> None:
+    # The zoo's record_video is a script without a function: run it as __main__.
+    runpy.run_module("rl_zoo3.record_video", run_name="__main__")
+
+
+SCRIPTS: dict[str, Callable[[], None]] = {
+    "train": _zoo_function("rl_zoo3.train", "train"),
+    "enjoy": _zoo_function("rl_zoo3.enjoy", "enjoy"),
+    "record_video": _run_record_video,
+    "plots": _zoo_function("rl_zoo3.plots.plot_train", "plot_train"),
+    "plot_train": _zoo_function("rl_zoo3.plots.plot_train", "plot_train"),
+    "all_plots": _zoo_function("rl_zoo3.plots.all_plots", "all_plots"),
+    "plot_from_file": _zoo_function("rl_zoo3.plots.plot_from_file", "plot_from_file"),
+}
 
 
 def main(argv: list[str] | None = None) -> None:
     """Run one of the zoo's scripts with the Q-functional algorithms available."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] not in SCRIPTS:
+        raise SystemExit(f"usage: python -m sb3_qfunctional.zoo {{{','.join(SCRIPTS)}}} [RL Zoo flags]")
     register()
-    scripts = _scripts()
-    if not argv or argv[0] not in scripts:
-        raise SystemExit(f"usage: python -m sb3_qfunctional.zoo {{{','.join(scripts)}}} [RL Zoo flags]")
     script, arguments = argv[0], argv[1:]
     if script == "train":
         arguments = with_default_conf_file(arguments)
     sys.argv = [f"sb3_qfunctional.zoo {script}", *arguments]
-    scripts[script]()
+    SCRIPTS[script]()
 
 
 if __name__ == "__main__":
