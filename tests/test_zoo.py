@@ -82,6 +82,8 @@ def test_zoo_train_then_enjoy(algo, tmp_path, monkeypatch):
     config = (run / "Pendulum-v1" / "config.yml").read_text()
     assert "ClipReward" in config and "legendre" in config  # from this package's YAML
     main(["enjoy", "--algo", algo, "--env", "Pendulum-v1", "-f", "logs", "--no-render", "-n", "50"])
+    main(["record_video", "--algo", algo, "--env", "Pendulum-v1", "-f", "logs", "-n", "20"])
+    assert list((run / "videos").glob("*.mp4"))
 
 
 def test_conf_file_overrides_the_packages_yaml(tmp_path, monkeypatch):
