@@ -84,8 +84,13 @@ def main(argv: list[str] | None = None) -> None:
     script, arguments = argv[0], argv[1:]
     if script == "train":
         arguments = with_default_conf_file(arguments)
+    # The zoo's scripts parse sys.argv themselves.
+    saved_argv = sys.argv
     sys.argv = [f"sb3_qfunctional.zoo {script}", *arguments]
-    SCRIPTS[script]()
+    try:
+        SCRIPTS[script]()
+    finally:
+        sys.argv = saved_argv
 
 
 if __name__ == "__main__":
