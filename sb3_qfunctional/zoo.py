@@ -25,12 +25,14 @@ def register() -> None:
     """Add the Q-functional algorithms and their Optuna samplers to RL Zoo's tables (idempotent)."""
     from rl_zoo3 import hyperparams_opt, utils
 
-    from sb3_qfunctional.hyperparams_opt import sample_qfunctional_params, sample_qfunctional_td3_params
+    from sb3_qfunctional import hyperparams_opt as samplers
 
     utils.ALGOS["qfunctional"] = QFunctional
     utils.ALGOS["qfunctional_td3"] = QFunctionalTD3
-    hyperparams_opt.HYPERPARAMS_SAMPLER["qfunctional"] = sample_qfunctional_params
-    hyperparams_opt.HYPERPARAMS_SAMPLER["qfunctional_td3"] = sample_qfunctional_td3_params
+    hyperparams_opt.HYPERPARAMS_SAMPLER["qfunctional"] = samplers.sample_qfunctional_params
+    hyperparams_opt.HYPERPARAMS_SAMPLER["qfunctional_td3"] = samplers.sample_qfunctional_td3_params
+    hyperparams_opt.HYPERPARAMS_CONVERTER["qfunctional"] = samplers.convert_qfunctional_params
+    hyperparams_opt.HYPERPARAMS_CONVERTER["qfunctional_td3"] = samplers.convert_qfunctional_td3_params
 
 
 def with_default_conf_file(argv: list[str]) -> list[str]:

@@ -33,6 +33,31 @@ def test_register_adds_both_algorithms_and_their_samplers():
 
     assert utils.ALGOS["qfunctional"] is QFunctional and utils.ALGOS["qfunctional_td3"] is QFunctionalTD3
     assert {"qfunctional", "qfunctional_td3"} <= set(hyperparams_opt.HYPERPARAMS_SAMPLER)
+    assert {"qfunctional", "qfunctional_td3"} <= set(hyperparams_opt.HYPERPARAMS_CONVERTER)
+
+
+@pytest.mark.parametrize("algo", [QFunctional, QFunctionalTD3])
+def test_sampled_hyperparameters_build_a_model_and_convert_back(algo):
+    from sb3_qfunctional.hyperparams_opt import (
+        convert_qfunctional_params,
+        convert_qfunctional_td3_params,
+        sample_qfunctional_params,
+        sample_qfunctional_td3_params,
+    )
+
+    sampler, converter = (
+        (sample_qfunctional_params, convert_qfunctional_params)
+        if algo is QFunctional
+        else (sample_qfunctional_td3_params, convert_qfunctional_td3_params)
+    )
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for _ in range(4):
+        trial = study.ask()
+        hyperparams = sampler(trial, 1, 1, {})
+        assert converter(trial.params) == hyperparams
+        model = algo("QFPolicy", "Pendulum-v1", learning_starts=10, buffer_size=500, **hyperparams)
+        model.learn(20)
+        study.tell(trial, 0.0)
 
 
 @pytest.mark.parametrize("algo", ALGOS)
