@@ -18,7 +18,7 @@ import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 
-from benchmarks.common import command_line, machine_description
+from sb3_qfunctional.reporting import command_line, machine_description
 from sb3_qfunctional import QFunctional
 from sb3_qfunctional.envs.bandit import MODES, BimodalBandit, bandit_reward, optimal_soft_policy
 

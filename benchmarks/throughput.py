@@ -18,7 +18,7 @@ import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.noise import NormalActionNoise
 
-from benchmarks.common import command_line, machine_description
+from sb3_qfunctional.reporting import command_line, machine_description
 from sb3_qfunctional import QFunctional, QFunctionalTD3
 
 

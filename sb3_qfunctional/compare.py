@@ -13,8 +13,6 @@ and environment steps per second (training wall clock, evaluations included).
 import argparse
 import datetime
 import os
-import platform
-import shlex
 import subprocess
 import sys
 import time
@@ -23,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from sb3_qfunctional.reporting import command_line, machine_description
 
 
 @dataclass
@@ -150,18 +150,13 @@ def main(argv: list[str] | None = None) -> Path:
                     csv_file.writelines(f"{algo},{seed},{t},{r}\n" for t, r in zip(timesteps, row, strict=True))
     iqm = iqm_with_ci(final_returns, args.bootstrap_reps) if final_returns else {}
 
-    import stable_baselines3
-    import torch
-
-    command = " ".join(["python", "-m", "sb3_qfunctional.compare", *(shlex.quote(a) for a in (argv or sys.argv[1:]))])
+    command = command_line("sb3_qfunctional.compare", argv)
     lines = [
         f"# {args.env}: {', '.join(args.algos)} ({args.seeds} seeds, {args.steps} steps)",
         "",
         f"Command: `{command}`",
         "",
-        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-        f"torch {torch.__version__}, stable-baselines3 {stable_baselines3.__version__}; {args.jobs} runs at a time, "
-        f"one torch thread each; finished {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}",
+        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each",
         "",
         "Settings: this package's `hyperparams/{algo}.yml` (the paper's Tables 2 and 3)"
         + (f", with `-params {' '.join(args.params)}`" if args.params else "")

@@ -1,4 +1,4 @@
-"""Helpers shared by the benchmark scripts: a description of the machine and the exact command line."""
+"""Helpers for results files (benchmarks and the compare tool): the exact command line and a description of the machine."""
 
 import datetime
 import os
@@ -7,9 +7,14 @@ import shlex
 import sys
 
 
-def command_line(module: str) -> str:
-    """The command that is running, as it would be typed from the repository root (``python -m <module> ...``)."""
-    return " ".join(["python", "-m", module, *(shlex.quote(arg) for arg in sys.argv[1:])])
+def command_line(module: str, argv: list[str] | None = None) -> str:
+    """
+    The command that is running, as it would be typed from the repository root (``python -m <module> ...``).
+
+    :param argv: the arguments, when the module's ``main`` was called with them rather than from the shell
+    """
+    arguments = sys.argv[1:] if argv is None else argv
+    return " ".join(["python", "-m", module, *(shlex.quote(arg) for arg in arguments)])
 
 
 def machine_description() -> str:
