@@ -7,63 +7,206 @@ Each (algorithm, seed) is one ``python -m sb3_qfunctional.zoo train`` process (`
 each); the zoo's EvalCallback evaluates the deterministic policy every ``--eval-freq`` steps. Written to
 ``--output-dir`` as ``compare_<env>_<steps>.{md,png,csv}``: learning curves (mean over seeds, with a band of one
 standard error), final returns (mean ± std, and the IQM with a 95 % bootstrap confidence interval from ``rliable``),
-and environment steps per second (training wall clock, evaluations included).
+and environment steps per second (per second of wall clock and per second of the process's CPU time).
+
+Runs are resumable: each one trains in ``<log-folder>/<env>_<steps>/<algo>_seed<seed>`` and, when it finishes, leaves a
+``run.json`` there with its command and timings. A later call with the same command reuses a finished run instead of
+training it again (``--rerun`` retrains), so a long comparison can be spread over several sessions, and
+``--report-only`` writes the report from the runs that have finished so far, listing the ones that have not.
 """
 
 import argparse
 import datetime
+import json
 import os
+import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from sb3_qfunctional.reporting import command_line, machine_description
 
 
+@dataclass(frozen=True)
+class Variant:
+    """
+    One line of a comparison: an RL Zoo algorithm with this package's YAML settings and optional overrides.
+
+    :param label: name in tables, plots and folder names (letters, digits, ``_``, ``-``, ``.``)
+    :param algo: the zoo's algorithm name (``qfunctional_td3``, ``td3``, ...)
+    :param params: overrides passed to the zoo's ``-params`` (``key:value`` strings)
+    """
+
+    label: str
+    algo: str
+    params: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.label or not all(char.isalnum() or char in "_-." for char in self.label):
+            raise ValueError(f"Variant label must be letters, digits, '_', '-' or '.', got {self.label!r}")
+
+
 @dataclass
 class Run:
-    """One training run and what it left behind."""
+    """One training run (a variant and a seed) and what it left behind in its folder."""
 
-    algo: str
+    variant: Variant
     seed: int
-    log_folder: Path
-    wall_seconds: float = 0.0
-    returncode: int = 0
+    folder: Path
+    command: list[str] = field(default_factory=list)
+    wall_seconds: float = float("nan")
+    cpu_seconds: float = float("nan")
+    returncode: int | None = None  # None: not run (yet)
     stderr_tail: str = ""
+    reused: bool = False
+
+    @property
+    def finished(self) -> bool:
+        return self.returncode == 0
+
+    def _zoo_folder(self, env_id: str) -> Path:
+        folders = sorted(
+            self.folder.glob(f"{self.variant.algo}/{env_id}_*"), key=lambda path: int(path.name.rsplit("_", 1)[1])
+        )
+        if not folders:
+            raise FileNotFoundError(f"no zoo log folder for {self.variant.label} seed {self.seed} under {self.folder}")
+        return folders[-1]
 
     def evaluations(self, env_id: str) -> tuple[np.ndarray, np.ndarray]:
         """Timesteps ``[n_evals]`` and mean deterministic returns ``[n_evals]`` from the zoo's ``evaluations.npz``."""
-        files = sorted(self.log_folder.glob(f"{self.algo}/{env_id}_*/evaluations.npz"))
-        if not files:
-            raise FileNotFoundError(f"no evaluations for {self.algo} seed {self.seed} under {self.log_folder}")
-        data = np.load(files[-1])
+        data = np.load(self._zoo_folder(env_id) / "evaluations.npz")
         return data["timesteps"], data["results"].mean(axis=1)
 
+    def model_path(self, env_id: str) -> Path:
+        """The final model the zoo saved (``<env>.zip``), for loading with ``Algorithm.load``."""
+        return self._zoo_folder(env_id) / f"{env_id}.zip"
 
-def train_command(args: argparse.Namespace, algo: str, seed: int, log_folder: Path) -> list[str]:
-    command = [sys.executable, "-m", "sb3_qfunctional.zoo", "train", "--algo", algo, "--env", args.env]
-    command += ["-n", str(args.steps), "--seed", str(seed), "-f", str(log_folder)]
-    command += ["--eval-freq", str(args.eval_freq), "--eval-episodes", str(args.eval_episodes), "--n-eval-envs", "1"]
-    if args.params:
-        command += ["-params", *args.params]
+    def load_model(self, env_id: str, **kwargs: Any) -> Any:
+        """The final model, loaded with the zoo's class for this run's algorithm (``kwargs`` go to ``load``)."""
+        from rl_zoo3.utils import ALGOS
+
+        from sb3_qfunctional.zoo import register
+
+        register()
+        return ALGOS[self.variant.algo].load(self.model_path(env_id), **kwargs)
+
+    def load_record(self) -> bool:
+        """Take timings from this folder's ``run.json`` if it records the same command finishing; True if it did."""
+        try:
+            record = json.loads((self.folder / "run.json").read_text())
+        except (OSError, ValueError):
+            return False
+        if record.get("command") != self.command or record.get("returncode") != 0:
+            return False
+        self.wall_seconds, self.cpu_seconds = record["wall_seconds"], record["cpu_seconds"]
+        self.returncode, self.reused = 0, True
+        return True
+
+
+def train_command(
+    env_id: str, variant: Variant, seed: int, steps: int, eval_freq: int, eval_episodes: int, folder: Path
+) -> list[str]:
+    """The zoo command line of one run."""
+    command = [sys.executable, "-m", "sb3_qfunctional.zoo", "train", "--algo", variant.algo, "--env", env_id]
+    command += ["-n", str(steps), "--seed", str(seed), "-f", str(folder)]
+    command += ["--eval-freq", str(eval_freq), "--eval-episodes", str(eval_episodes), "--n-eval-envs", "1"]
+    if variant.params:
+        command += ["-params", *variant.params]
     return command
 
 
-def run_one(args: argparse.Namespace, run: Run) -> Run:
+def run_one(run: Run) -> Run:
+    """Train one run in a fresh folder (one torch thread) and record its wall-clock and CPU time in ``run.json``."""
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    shutil.rmtree(run.folder, ignore_errors=True)
+    run.folder.mkdir(parents=True)
     start = time.perf_counter()
-    process = subprocess.run(
-        train_command(args, run.algo, run.seed, run.log_folder), env=environment, capture_output=True, text=True
-    )
+    with open(run.folder / "stdout.txt", "w") as stdout, open(run.folder / "stderr.txt", "w") as stderr:
+        process = subprocess.Popen(run.command, env=environment, stdout=stdout, stderr=stderr)
+        _, status, usage = os.wait4(process.pid, 0)  # wait4: the child's CPU time comes with its exit status
+    process.returncode = run.returncode = os.waitstatus_to_exitcode(status)
     run.wall_seconds = time.perf_counter() - start
-    run.returncode = process.returncode
-    run.stderr_tail = process.stderr[-3000:]
+    run.cpu_seconds = usage.ru_utime + usage.ru_stime
+    run.stderr_tail = (run.folder / "stderr.txt").read_text()[-3000:]
+    record = {
+        "command": run.command,
+        "returncode": run.returncode,
+        "wall_seconds": run.wall_seconds,
+        "cpu_seconds": run.cpu_seconds,
+        "finished_at": datetime.datetime.now().isoformat(timespec="seconds"),
+    }
+    (run.folder / "run.json").write_text(json.dumps(record, indent=1) + "\n")
     return run
+
+
+def run_all(
+    env_id: str,
+    variants: Sequence[Variant],
+    seeds: int,
+    steps: int,
+    eval_freq: int,
+    eval_episodes: int,
+    log_folder: Path,
+    jobs: int = 2,
+    rerun: bool = False,
+    train: bool = True,
+) -> list[Run]:
+    """
+    Train (or reuse) every (variant, seed) run; seed-major order, so an interrupted call leaves whole seeds.
+
+    :param rerun: retrain runs that have already finished
+    :param train: False to only collect the runs that have finished (the others come back with ``returncode=None``)
+    """
+    labels = [variant.label for variant in variants]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"Variant labels must be unique, got {labels}")
+    root = Path(log_folder) / f"{env_id}_{steps}"
+    runs = []
+    for seed in range(seeds):
+        for variant in variants:
+            run = Run(variant, seed, root / f"{variant.label}_seed{seed}")
+            run.command = train_command(env_id, variant, seed, steps, eval_freq, eval_episodes, run.folder)
+            if not rerun:
+                run.load_record()
+            runs.append(run)
+    pending = [run for run in runs if not run.finished]
+    if train and pending:
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            list(pool.map(run_one, pending))
+    return runs
+
+
+@dataclass
+class Summary:
+    """Per-variant results of finished runs: curves ``[n_seeds, n_evals]``, final returns, steps per second."""
+
+    curves: dict[str, tuple[np.ndarray, np.ndarray]]
+    final_returns: dict[str, np.ndarray]
+    wall_speed: dict[str, float]
+    cpu_speed: dict[str, float]
+
+
+def summarise(runs: Sequence[Run], env_id: str, steps: int) -> Summary:
+    summary = Summary({}, {}, {}, {})
+    labels = list(dict.fromkeys(run.variant.label for run in runs))
+    for label in labels:
+        done = [run for run in runs if run.variant.label == label and run.finished]
+        if not done:
+            continue
+        series = [run.evaluations(env_id) for run in done]
+        n_evals = min(len(timesteps) for timesteps, _ in series)
+        summary.curves[label] = (series[0][0][:n_evals], np.stack([returns[:n_evals] for _, returns in series]))
+        summary.final_returns[label] = summary.curves[label][1][:, -1]
+        summary.wall_speed[label] = float(np.mean([steps / run.wall_seconds for run in done]))
+        summary.cpu_speed[label] = float(np.mean([steps / run.cpu_seconds for run in done]))
+    return summary
 
 
 def iqm_with_ci(final_returns: dict[str, np.ndarray], reps: int) -> dict[str, tuple[float, float, float]]:
@@ -78,112 +221,131 @@ def iqm_with_ci(final_returns: dict[str, np.ndarray], reps: int) -> dict[str, tu
     return {algo: (float(point[algo][0]), float(intervals[algo][0, 0]), float(intervals[algo][1, 0])) for algo in scores}
 
 
-def plot_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], env_id: str, path: Path) -> None:
+def plot_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     figure, axis = plt.subplots(figsize=(7, 4.5))
-    for algo, (timesteps, returns) in curves.items():  # returns: [n_seeds, n_evals]
+    for label, (timesteps, returns) in curves.items():  # returns: [n_seeds, n_evals]
         mean = returns.mean(axis=0)
         stderr = returns.std(axis=0, ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else np.zeros_like(mean)
-        axis.plot(timesteps, mean, label=f"{algo} ({len(returns)} seeds)")
+        axis.plot(timesteps, mean, label=f"{label} ({len(returns)} seeds)")
         axis.fill_between(timesteps, mean - stderr, mean + stderr, alpha=0.25)
     axis.set_xlabel("environment steps")
     axis.set_ylabel("deterministic evaluation return")
-    axis.set_title(f"{env_id}: mean over seeds, band = one standard error")
+    axis.set_title(f"{title}: mean over seeds, band = one standard error")
     axis.legend()
     figure.tight_layout()
     figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+RESULTS_HEADER = (
+    "| variant | seeds | final return, mean ± std | IQM [95 % bootstrap CI] | env steps/s (wall) | env steps/s (CPU) |"
+)
+
+
+def write_results(
+    runs: Sequence[Run], env_id: str, steps: int, name: str, output_dir: Path, bootstrap_reps: int
+) -> tuple[list[str], Summary]:
+    """
+    Write ``<name>.png`` (curves) and ``<name>.csv`` (one row per evaluation) and return the markdown table lines
+    (results, then the runs that did not finish or were not run) and the summary.
+    """
+    summary = summarise(runs, env_id, steps)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    if summary.curves:
+        plot_curves(summary.curves, env_id, output_dir / f"{name}.png")
+    with open(output_dir / f"{name}.csv", "w") as csv_file:
+        csv_file.write("variant,seed,timesteps,mean_return\n")
+        for label, (timesteps, returns) in summary.curves.items():
+            seeds = [run.seed for run in runs if run.variant.label == label and run.finished]
+            for seed, row in zip(seeds, returns, strict=True):
+                csv_file.writelines(f"{label},{seed},{t},{r}\n" for t, r in zip(timesteps, row, strict=True))
+    iqm = iqm_with_ci(summary.final_returns, bootstrap_reps) if summary.final_returns else {}
+    lines = [RESULTS_HEADER, "|---|---|---|---|---|---|"]
+    for label, values in summary.final_returns.items():
+        point, low, high = iqm[label]
+        spread = values.std(ddof=1) if len(values) > 1 else 0.0
+        lines.append(
+            f"| {label} | {len(values)} | {values.mean():.1f} ± {spread:.1f} | {point:.1f} [{low:.1f}, {high:.1f}] "
+            f"| {summary.wall_speed[label]:.0f} | {summary.cpu_speed[label]:.0f} |"
+        )
+    not_run = [f"{run.variant.label} seed {run.seed}" for run in runs if run.returncode is None]
+    if not_run:
+        lines += ["", f"Not run yet (did not fit in the time so far): {', '.join(not_run)}."]
+    for run in runs:
+        if run.returncode not in (None, 0):
+            lines += ["", f"Run {run.variant.label} seed {run.seed} did not finish (exit {run.returncode}):", "", "```"]
+            lines += [run.stderr_tail, "```"]
+    if summary.curves:
+        lines += ["", f"![learning curves]({name}.png)"]
+    return lines, summary
+
+
+def add_run_arguments(parser: argparse.ArgumentParser, seeds: int, steps: int, env: str) -> None:
+    """The options shared by the compare tool and the benchmark scripts built on it."""
+    parser.add_argument("--env", default=env)
+    parser.add_argument("--seeds", type=int, default=seeds)
+    parser.add_argument("--steps", type=int, default=steps)
+    parser.add_argument("--eval-freq", type=int, default=None, help="default: steps / 10")
+    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--jobs", type=int, default=2, help="training processes at a time")
+    parser.add_argument("--params", nargs="*", default=[], help="passed to every run's -params (e.g. learning_starts:100)")
+    parser.add_argument("--log-folder", type=Path, default=Path("logs/compare"))
+    parser.add_argument("--output-dir", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument("--bootstrap-reps", type=int, default=2000)
+    parser.add_argument("--rerun", action="store_true", help="retrain runs that have already finished")
+    parser.add_argument("--report-only", action="store_true", help="train nothing; report the runs finished so far")
+
+
+def settings_line(args: argparse.Namespace) -> str:
+    return (
+        "Settings: this package's `hyperparams/{algo}.yml` (the paper's Tables 2 and 3)"
+        + (f", with `-params {' '.join(args.params)}`" if args.params else "")
+        + f". Deterministic evaluation every {args.eval_freq} steps over {args.eval_episodes} episodes; final = last "
+        "evaluation. Steps/s: training steps over the process's wall clock and over its CPU time (one torch thread; "
+        "start-up, random warm-up and evaluations included). The CPU figure is the one to compare when runs shared the "
+        "cores with other work."
+    )
+
+
+def run_counts(runs: Sequence[Run]) -> str:
+    reused = sum(run.reused for run in runs)
+    trained = sum(run.returncode is not None and not run.reused for run in runs)
+    return f"{trained} runs trained by this call, {reused} reused from earlier calls with the same command"
 
 
 def main(argv: list[str] | None = None) -> Path:
     """Run the comparison; returns the markdown report's path."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default="Pendulum-v1")
+    add_run_arguments(parser, seeds=3, steps=20_000, env="Pendulum-v1")
     parser.add_argument("--algos", nargs="+", default=["qfunctional_td3", "td3", "sac", "ddpg"])
-    parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--steps", type=int, default=20_000)
-    parser.add_argument("--eval-freq", type=int, default=None, help="default: steps / 10")
-    parser.add_argument("--eval-episodes", type=int, default=5)
-    parser.add_argument("--jobs", type=int, default=2, help="training processes at a time")
-    parser.add_argument("--params", nargs="*", default=None, help="passed to the zoo's -params (e.g. learning_starts:100)")
-    parser.add_argument("--log-folder", type=Path, default=Path("logs/compare"))
-    parser.add_argument("--output-dir", type=Path, default=Path("benchmarks/results"))
-    parser.add_argument("--bootstrap-reps", type=int, default=2000)
     args = parser.parse_args(argv)
     if args.eval_freq is None:
         args.eval_freq = max(args.steps // 10, 1)
-    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
 
-    runs = [
-        Run(algo, seed, args.log_folder / f"{args.env}_{stamp}" / f"{algo}_seed{seed}")
-        for algo in args.algos
-        for seed in range(args.seeds)
-    ]
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        runs = list(pool.map(lambda run: run_one(args, run), runs))
-
-    failed = [run for run in runs if run.returncode != 0]
-    curves: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    final_returns: dict[str, np.ndarray] = {}
-    speeds: dict[str, list[float]] = {}
-    for algo in args.algos:
-        done = [run for run in runs if run.algo == algo and run.returncode == 0]
-        if not done:
-            continue
-        series = [run.evaluations(args.env) for run in done]
-        n_evals = min(len(timesteps) for timesteps, _ in series)
-        curves[algo] = (series[0][0][:n_evals], np.stack([returns[:n_evals] for _, returns in series]))
-        final_returns[algo] = curves[algo][1][:, -1]
-        speeds[algo] = [args.steps / run.wall_seconds for run in done]
-
-    args.output_dir.mkdir(parents=True, exist_ok=True)
+    variants = [Variant(algo, algo, tuple(args.params)) for algo in args.algos]
+    runs = run_all(
+        args.env, variants, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
+        jobs=args.jobs, rerun=args.rerun, train=not args.report_only,
+    )  # fmt: skip
     name = f"compare_{args.env}_{args.steps}"
-    if curves:
-        plot_curves(curves, args.env, args.output_dir / f"{name}.png")
-        with open(args.output_dir / f"{name}.csv", "w") as csv_file:
-            csv_file.write("algo,seed,timesteps,mean_return\n")
-            for algo, (timesteps, returns) in curves.items():
-                for seed, row in enumerate(returns):
-                    csv_file.writelines(f"{algo},{seed},{t},{r}\n" for t, r in zip(timesteps, row, strict=True))
-    iqm = iqm_with_ci(final_returns, args.bootstrap_reps) if final_returns else {}
-
-    command = command_line("sb3_qfunctional.compare", argv)
+    table, _ = write_results(runs, args.env, args.steps, name, args.output_dir, args.bootstrap_reps)
     lines = [
         f"# {args.env}: {', '.join(args.algos)} ({args.seeds} seeds, {args.steps} steps)",
         "",
-        f"Command: `{command}`",
+        f"Command: `{command_line('sb3_qfunctional.compare', argv)}`",
         "",
-        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each",
+        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each; "
+        f"{run_counts(runs)}",
         "",
-        "Settings: this package's `hyperparams/{algo}.yml` (the paper's Tables 2 and 3)"
-        + (f", with `-params {' '.join(args.params)}`" if args.params else "")
-        + f". Deterministic evaluation every {args.eval_freq} steps over {args.eval_episodes} episodes; final = last "
-        "evaluation. Steps/s is the training process's wall clock (start-up and evaluations included).",
+        settings_line(args),
         "",
-        "| algorithm | final return, mean ± std | IQM [95 % bootstrap CI] | env steps/s |",
-        "|---|---|---|---|",
+        *table,
     ]
-    for algo in final_returns:
-        point, low, high = iqm[algo]
-        values = final_returns[algo]
-        lines.append(
-            f"| {algo} | {values.mean():.1f} ± {values.std(ddof=1) if len(values) > 1 else 0.0:.1f} "
-            f"| {point:.1f} [{low:.1f}, {high:.1f}] | {np.mean(speeds[algo]):.0f} |"
-        )
-    for run in failed:
-        lines += [
-            "",
-            f"Run {run.algo} seed {run.seed} did not finish (exit {run.returncode}):",
-            "",
-            "```",
-            run.stderr_tail,
-            "```",
-        ]
-    if curves:
-        lines += ["", f"![learning curves]({name}.png)"]
     report = args.output_dir / f"{name}.md"
     report.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -139,6 +139,17 @@ def test_the_action_bank_is_not_written_to_the_zip(tmp_path):
     assert not any("bank" in key for key in policy_keys)
 
 
+@pytest.mark.parametrize("algo", ALGOS)
+def test_training_without_the_action_bank_uses_fresh_samples_and_survives_save_load(algo, tmp_path):
+    model = algo("QFPolicy", "Pendulum-v1", seed=0, **fast(policy_kwargs=dict(use_action_bank=False)))
+    assert model.policy.bank is None
+    model.learn(150)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model", env=gym.make("Pendulum-v1"))
+    assert loaded.policy.bank is None and loaded.policy.use_action_bank is False
+    loaded.learn(60, reset_num_timesteps=False)
+
+
 def test_changing_n_action_samples_reaches_the_policy_and_survives_save_load(tmp_path):
     model = QFunctionalTD3("QFPolicy", "Pendulum-v1", n_action_samples=100, **fast())
     model.n_action_samples = 37

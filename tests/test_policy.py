@@ -151,6 +151,22 @@ def test_bank_draws_are_uniform_actions_with_their_features():
     assert bank.state_dict() == {}
 
 
+def test_without_the_bank_candidates_are_fresh_uniform_actions_with_recomputed_features():
+    th.manual_seed(0)
+    policy = make_policy(use_action_bank=False, rank=3, bank_size=None, bank_memory_mb=0.01)  # no bank: no budget check
+    assert policy.bank is None
+    actions, features = policy.sample_candidates(2000)
+    assert actions.shape == (2000, 3) and actions.min() >= -1 and actions.max() <= 1
+    assert abs(actions.mean().item()) < 0.05
+    th.testing.assert_close(features, policy.basis(actions))
+    again, _ = policy.sample_candidates(2000)
+    assert not th.equal(actions, again)
+    assert policy.predict(np.zeros(11, dtype=np.float32))[0].shape == (3,)
+    assert policy._get_constructor_parameters()["use_action_bank"] is False
+    with pytest.raises(ValueError, match="use_action_bank must be True or False"):
+        make_policy(use_action_bank="no")
+
+
 def test_ensemble_members_are_independent_linear_layers():
     th.manual_seed(0)
     layer = EnsembleLinear(3, 5, 4)

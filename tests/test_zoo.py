@@ -186,9 +186,12 @@ def test_compare_tool_writes_curves_table_and_speeds(tmp_path):
         [*arguments, "--bootstrap-reps", "50", "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path / "out")]
     )
     text = report.read_text()
-    assert "| algorithm | final return, mean ± std | IQM [95 % bootstrap CI] | env steps/s |" in text
+    assert (
+        "| variant | seeds | final return, mean ± std | IQM [95 % bootstrap CI] | env steps/s (wall) | env steps/s (CPU) |"
+        in text
+    )
     assert text.count("\n| qfunctional |") == 1 and text.count("\n| td3 |") == 1
     assert "did not finish" not in text
     assert (tmp_path / "out" / "compare_Pendulum-v1_300.png").stat().st_size > 10_000
     rows = (tmp_path / "out" / "compare_Pendulum-v1_300.csv").read_text().splitlines()
-    assert rows[0] == "algo,seed,timesteps,mean_return" and len(rows) == 1 + 2 * 2 * 3  # 2 algos x 2 seeds x 3 evaluations
+    assert rows[0] == "variant,seed,timesteps,mean_return" and len(rows) == 1 + 2 * 2 * 3  # 2 algos x 2 seeds x 3 evaluations

@@ -29,7 +29,7 @@ from torch import nn
 from sb3_qfunctional.common.action_bank import DEFAULT_BANK_MEMORY_MB, ActionBank, resolve_bank_size
 from sb3_qfunctional.common.bases import ActionBasis, make_basis
 from sb3_qfunctional.common.selection import boltzmann_index, greedy_index
-from sb3_qfunctional.common.validation import check_finite_number, check_positive_int
+from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int
 
 DEFAULT_BASIS = "legendre"
 DEFAULT_RANK = 3
@@ -65,12 +65,13 @@ def check_policy_kwargs(action_space: spaces.Box, policy_kwargs: dict[str, Any],
         policy_kwargs.get("rank", DEFAULT_RANK),
         policy_kwargs.get("scale_power"),
     )
-    resolve_bank_size(
-        basis,
-        policy_kwargs.get("bank_size"),
-        policy_kwargs.get("bank_memory_mb", DEFAULT_BANK_MEMORY_MB),
-        min_bank_size,
-    )
+    if check_bool("use_action_bank", policy_kwargs.get("use_action_bank", True)):
+        resolve_bank_size(
+            basis,
+            policy_kwargs.get("bank_size"),
+            policy_kwargs.get("bank_memory_mb", DEFAULT_BANK_MEMORY_MB),
+            min_bank_size,
+        )
     check_positive_int("n_critics", policy_kwargs.get("n_critics", 1))
     check_network(policy_kwargs.get("net_arch"), policy_kwargs.get("activation_fn", nn.Tanh))
 
@@ -264,6 +265,9 @@ class QFunctionalPolicy(BasePolicy):
     :param bank_size: actions in the precomputed bank; ``None`` for as many as ``bank_memory_mb`` allows,
         up to one million (the authors' size)
     :param bank_memory_mb: memory budget of the bank in MiB (a larger explicit ``bank_size`` is an error)
+    :param use_action_bank: draw candidates from the precomputed bank (default, as in the paper's experiments);
+        ``False`` draws fresh uniform actions and computes their features on every draw (the paper's appendix
+        "Precomputing Basis Representations" compares the two), and allocates no bank
     :param share_features_extractor: whether the critics share one features extractor
     :param features_extractor_class: Features extractor to use
     :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
@@ -296,6 +300,7 @@ class QFunctionalPolicy(BasePolicy):
         temperature: float = 0.0,
         bank_size: int | None = None,
         bank_memory_mb: float = DEFAULT_BANK_MEMORY_MB,
+        use_action_bank: bool = True,
         share_features_extractor: bool = False,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
@@ -327,7 +332,10 @@ class QFunctionalPolicy(BasePolicy):
         self.bank_size = bank_size
         self.bank_memory_mb = bank_memory_mb
         self.share_features_extractor = share_features_extractor
-        self.bank = ActionBank(self.basis, resolve_bank_size(self.basis, bank_size, bank_memory_mb, self.n_action_samples))
+        self.use_action_bank = check_bool("use_action_bank", use_action_bank)
+        self.bank: ActionBank | None = None
+        if self.use_action_bank:
+            self.bank = ActionBank(self.basis, resolve_bank_size(self.basis, bank_size, bank_memory_mb, self.n_action_samples))
 
         # The fixed candidates of predict(deterministic=True) are saved with the policy; their features are
         # derived, so they are recomputed after loading instead of saved.
@@ -469,10 +477,14 @@ class QFunctionalPolicy(BasePolicy):
 
     def sample_candidates(self, n_samples: int) -> tuple[th.Tensor, th.Tensor]:
         """
-        Draw a shared candidate set from the precomputed bank.
+        Draw a shared candidate set of uniform actions: from the precomputed bank, or, with
+        ``use_action_bank=False``, freshly drawn and passed through the basis.
 
         :return: actions ``[n_samples, d]`` in ``[-1, 1]`` and their features ``[n_samples, F]``
         """
+        if self.bank is None:
+            actions = self._draw_candidates(n_samples)
+            return actions, self.basis(actions)
         return self.bank.sample(n_samples)
 
     def set_n_action_samples(self, n_action_samples: int) -> None:
@@ -521,6 +533,7 @@ class QFunctionalPolicy(BasePolicy):
                 temperature=float(self.temperature),
                 bank_size=self.bank_size,
                 bank_memory_mb=self.bank_memory_mb,
+                use_action_bank=self.use_action_bank,
                 share_features_extractor=self.share_features_extractor,
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,

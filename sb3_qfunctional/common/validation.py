@@ -25,3 +25,10 @@ def check_finite_number(name: str, value: Any, minimum: float | None = None, str
         bound = "" if minimum is None else f" {'>' if strictly else '>='} {minimum:g}"
         raise ValueError(f"{name} must be a finite number{bound}, got {value!r}")
     return float(value)
+
+
+def check_bool(name: str, value: Any) -> bool:
+    """Return ``value`` if it is a ``bool`` (numpy booleans included), else raise a ``ValueError``."""
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)

@@ -1,0 +1,150 @@
+"""
+Paper Figure 6: a trained Q-functional evaluated with different numbers of sampled actions at act time.
+
+The agents are trained once with the package's YAML settings (1000 samples to act and to bootstrap); each is then
+evaluated with ``n_action_samples`` in {1, 10, 100, 1000, 10000} (a fresh fixed candidate set for each setting):
+the mean return of the deterministic policy, and the mean Q-value of the selected actions (mean of the critics, as
+the policy acts on it).
+
+    python -m benchmarks.sampling_sweep
+
+The agents are the compare tool's runs (``python -m sb3_qfunctional.compare``, same ``--log-folder``, steps, seeds
+and evaluation settings): finished runs are reused, missing ones are trained first.
+
+Writes ``sampling_sweep_<env>_<steps>.{csv,md,png}`` to ``--output-dir``.
+"""
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_qfunctional.compare import Variant, add_run_arguments, run_all, run_counts
+from sb3_qfunctional.reporting import command_line, machine_description
+
+CSV_COLUMNS = "algo,seed,n_action_samples,episode,return,mean_selected_q"
+SAMPLES = (1, 10, 100, 1000, 10_000)
+
+
+def evaluate(model: Any, env_id: str, n_episodes: int, seed: int) -> tuple[list[float], list[float]]:
+    """Returns of ``n_episodes`` deterministic episodes and, per episode, the mean Q of the selected actions."""
+    policy = model.policy
+    env = gym.make(env_id)
+    returns, mean_q = [], []
+    for episode in range(n_episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        done, total, q_values = False, 0.0, []
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            with th.no_grad():
+                obs_tensor, _ = policy.obs_to_tensor(obs)
+                scaled = th.as_tensor(policy.scale_action(action), dtype=th.float32, device=policy.device).reshape(1, -1)
+                coefficients = policy.q_net(obs_tensor).mean(dim=0)  # [1, F]: mean of the critics
+                q_values.append(float(policy.evaluate_paired(coefficients, policy.basis(scaled))[0]))
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+        mean_q.append(float(np.mean(q_values)))
+    env.close()
+    return returns, mean_q
+
+
+def plot(table: dict[int, tuple[list[float], list[float]]], title: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    samples = sorted(table)
+    figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
+    for axis, index, label in ((left, 0, "mean return"), (right, 1, "mean Q of the selected actions")):
+        per_agent = np.array([table[n][index] for n in samples])  # [n_settings, n_agents]
+        mean = per_agent.mean(axis=1)
+        stderr = per_agent.std(axis=1, ddof=1) / np.sqrt(per_agent.shape[1]) if per_agent.shape[1] > 1 else 0 * mean
+        axis.errorbar(samples, mean, yerr=stderr, marker="o", capsize=3)
+        axis.set_xscale("log")
+        axis.set_xlabel("n_action_samples at act time")
+        axis.set_ylabel(label)
+        axis.grid(True, alpha=0.3)
+    figure.suptitle(f"{title} (mean over agents, bars = one standard error)")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """Train or reuse the agents, sweep, and write the results; returns the markdown report's path."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_run_arguments(parser, seeds=3, steps=100_000, env="Hopper-v5")
+    parser.add_argument("--algo", default="qfunctional_td3", choices=["qfunctional_td3", "qfunctional"])
+    parser.add_argument("--samples", nargs="+", type=int, default=list(SAMPLES))
+    parser.add_argument("--sweep-episodes", type=int, default=10, help="evaluation episodes per setting and agent")
+    parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.env, args.steps, args.seeds, args.samples, args.sweep_episodes = "Pendulum-v1", 300, 1, [1, 10], 1
+        args.eval_freq, args.eval_episodes, args.params = 100, 1, ["learning_starts:100", "batch_size:32"]
+    if args.eval_freq is None:
+        args.eval_freq = max(args.steps // 10, 1)
+
+    runs = run_all(
+        args.env, [Variant(args.algo, args.algo, tuple(args.params))], args.seeds, args.steps, args.eval_freq,
+        args.eval_episodes, args.log_folder, jobs=args.jobs, rerun=args.rerun, train=not args.report_only,
+    )  # fmt: skip
+    table: dict[int, tuple[list[float], list[float]]] = {n: ([], []) for n in args.samples}
+    name = f"sampling_sweep_{args.env}_{args.steps}"
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    finished = [run for run in runs if run.finished]
+    with open(args.output_dir / f"{name}.csv", "w") as csv_file:
+        csv_file.write(CSV_COLUMNS + "\n")
+        for run in finished:
+            model = run.load_model(args.env, device="cpu")
+            for n in args.samples:
+                th.manual_seed(run.seed)  # the fixed candidate set of each setting
+                model.n_action_samples = n
+                returns, mean_q = evaluate(model, args.env, args.sweep_episodes, seed=2000 + 100 * run.seed)
+                table[n][0].append(float(np.mean(returns)))
+                table[n][1].append(float(np.mean(mean_q)))
+                csv_file.writelines(
+                    f"{args.algo},{run.seed},{n},{episode},{r},{q}\n"
+                    for episode, (r, q) in enumerate(zip(returns, mean_q, strict=True))
+                )
+                print(f"seed {run.seed}, {n} samples: return {np.mean(returns):.1f}, Q {np.mean(mean_q):.2f}", flush=True)
+
+    lines = [
+        f"# Samples at act time: {args.algo} on {args.env} after {args.steps} steps (paper Figure 6)",
+        "",
+        f"Command: `{command_line('benchmarks.sampling_sweep', argv)}`",
+        "",
+        f"Machine: {machine_description()}; {run_counts(runs)}",
+        "",
+        f"{len(finished)} agents trained with this package's YAML settings"
+        + (f" (with `-params {' '.join(args.params)}`)" if args.params else "")
+        + f"; each evaluated for {args.sweep_episodes} deterministic episodes per setting (the environment's own "
+        "rewards, no clipping). Q is in the units the agent was trained on (the YAML clips rewards to +-20).",
+        "",
+        "| n_action_samples | mean return ± std over agents | mean selected Q ± std over agents |",
+        "|---|---|---|",
+    ]
+    if finished:
+        for n in args.samples:
+            returns, q_values = np.array(table[n][0]), np.array(table[n][1])
+            spread = (returns.std(ddof=1), q_values.std(ddof=1)) if len(returns) > 1 else (0.0, 0.0)
+            lines.append(f"| {n} | {returns.mean():.1f} ± {spread[0]:.1f} | {q_values.mean():.2f} ± {spread[1]:.2f} |")
+        plot(table, f"{args.algo} on {args.env}", args.output_dir / f"{name}.png")
+        lines += ["", f"![samples sweep]({name}.png)"]
+    missing = [f"seed {run.seed}" for run in runs if not run.finished]
+    if missing:
+        lines += ["", f"Not measured (training not finished): {', '.join(missing)}."]
+    report = args.output_dir / f"{name}.md"
+    report.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return report
+
+
+if __name__ == "__main__":
+    main()
