@@ -13,6 +13,7 @@ Runs are resumable: each one trains in ``<log-folder>/<env>_<steps>/<algo>_seed<
 ``run.json`` there with its command and timings. A later call with the same command reuses a finished run instead of
 training it again (``--rerun`` retrains), so a long comparison can be spread over several sessions, and
 ``--report-only`` writes the report from the runs that have finished so far, listing the ones that have not.
+``touch <log-folder>/<env>_<steps>/STOP`` lets the running runs finish but starts no new ones.
 """
 
 import argparse
@@ -161,6 +162,9 @@ def run_all(
     """
     Train (or reuse) every (variant, seed) run; seed-major order, so an interrupted call leaves whole seeds.
 
+    A file named ``STOP`` in ``<log_folder>/<env>_<steps>`` stops new runs from starting (the running ones
+    finish and are recorded), to free the machine without losing work.
+
     :param rerun: retrain runs that have already finished
     :param train: False to only collect the runs that have finished (the others come back with ``returncode=None``)
     """
@@ -177,9 +181,14 @@ def run_all(
                 run.load_record()
             runs.append(run)
     pending = [run for run in runs if not run.finished]
+    stop_file = root / "STOP"
+
+    def start(run: Run) -> Run:
+        return run if stop_file.exists() else run_one(run)
+
     if train and pending:
         with ThreadPoolExecutor(max_workers=jobs) as pool:
-            list(pool.map(run_one, pending))
+            list(pool.map(start, pending))
     return runs
 
 
@@ -221,13 +230,8 @@ def iqm_with_ci(final_returns: dict[str, np.ndarray], reps: int) -> dict[str, tu
     return {algo: (float(point[algo][0]), float(intervals[algo][0, 0]), float(intervals[algo][1, 0])) for algo in scores}
 
 
-def plot_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axis = plt.subplots(figsize=(7, 4.5))
+def draw_curves(axis: Any, curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    """Mean learning curve of each label with a band of one standard error over seeds, on a matplotlib axis."""
     for label, (timesteps, returns) in curves.items():  # returns: [n_seeds, n_evals]
         mean = returns.mean(axis=0)
         stderr = returns.std(axis=0, ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else np.zeros_like(mean)
@@ -235,8 +239,18 @@ def plot_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, pa
         axis.fill_between(timesteps, mean - stderr, mean + stderr, alpha=0.25)
     axis.set_xlabel("environment steps")
     axis.set_ylabel("deterministic evaluation return")
+    axis.legend(fontsize=8)
+
+
+def plot_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(7, 4.5))
+    draw_curves(axis, curves)
     axis.set_title(f"{title}: mean over seeds, band = one standard error")
-    axis.legend()
     figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)

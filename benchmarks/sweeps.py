@@ -1,0 +1,147 @@
+"""
+The paper's appendix sweeps for ``QFunctionalTD3``: the basis rank (Legendre, rank 1-4; appendix Figure 5), the basis
+family at rank 3 (Legendre, polynomial, Fourier; appendix Figure 6), and the precomputed action bank against features
+recomputed for every draw (appendix Figures 3-4: return and wall clock).
+
+    python -m benchmarks.sweeps --env Pendulum-v1 --steps 20000 --seeds 3
+    python -m benchmarks.sweeps --env LunarLanderContinuous-v3 --steps 100000 --seeds 3 --sweeps rank basis
+
+Every variant is the package's YAML setting for the task with one entry of ``policy_kwargs`` changed, trained
+through the compare tool's machinery (one zoo process per run, resumable: see ``python -m sb3_qfunctional.compare
+--help``). Legendre rank 3 with the bank is the YAML setting itself and is shared by the three sweeps.
+
+Writes ``sweeps_<env>_<steps>.{csv,md,png}`` to ``--output-dir``.
+"""
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from sb3_qfunctional.compare import (
+    RESULTS_HEADER,
+    Run,
+    Variant,
+    add_run_arguments,
+    draw_curves,
+    iqm_with_ci,
+    run_all,
+    run_counts,
+    settings_line,
+    summarise,
+)
+from sb3_qfunctional.reporting import command_line, machine_description
+
+ALGO = "qfunctional_td3"
+SWEEPS = ("rank", "basis", "bank")
+CSV_COLUMNS = "variant,seed,timesteps,mean_return"
+
+
+def policy_kwargs(basis: str = "legendre", rank: int = 3, use_action_bank: bool = True) -> str:
+    """The YAML's ``policy_kwargs`` (the same for every task of ``qfunctional_td3.yml``) with the swept entries set."""
+    bank = "" if use_action_bank else ", use_action_bank=False"
+    return f"dict(basis={basis!r}, rank={rank}, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2{bank})"
+
+
+def variant(label: str, params: list[str], **kwargs: object) -> Variant:
+    return Variant(label, ALGO, (*params, f'policy_kwargs:"{policy_kwargs(**kwargs)}"'))  # type: ignore[arg-type]
+
+
+def sweep_variants(sweeps: list[str], params: list[str]) -> dict[str, list[Variant]]:
+    """The variants of each requested sweep (the YAML setting, ``legendre_rank3``, appears in each)."""
+    table = {
+        "rank": [variant(f"legendre_rank{rank}", params, rank=rank) for rank in (1, 2, 3, 4)],
+        "basis": [variant(f"{basis}_rank3", params, basis=basis) for basis in ("legendre", "polynomial", "fourier")],
+        "bank": [variant("legendre_rank3", params), variant("legendre_rank3_recomputed", params, use_action_bank=False)],
+    }
+    return {name: table[name] for name in sweeps}
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """Train (or reuse) every variant and write the three tables; returns the markdown report's path."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_run_arguments(parser, seeds=3, steps=20_000, env="Pendulum-v1")
+    parser.add_argument("--sweeps", nargs="+", default=list(SWEEPS), choices=SWEEPS)
+    parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.steps, args.seeds, args.eval_freq, args.eval_episodes = 300, 1, 100, 1
+        args.params = ["learning_starts:100", "batch_size:32"]
+    if args.eval_freq is None:
+        args.eval_freq = max(args.steps // 10, 1)
+
+    sweeps = sweep_variants(args.sweeps, args.params)
+    unique = list({v.label: v for variants in sweeps.values() for v in variants}.values())
+    runs = run_all(
+        args.env, unique, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
+        jobs=args.jobs, rerun=args.rerun, train=not args.report_only,
+    )  # fmt: skip
+    summary = summarise(runs, args.env, args.steps)
+    iqm = iqm_with_ci(summary.final_returns, args.bootstrap_reps) if summary.final_returns else {}
+    name = f"sweeps_{args.env}_{args.steps}"
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    with open(args.output_dir / f"{name}.csv", "w") as csv_file:
+        csv_file.write(CSV_COLUMNS + "\n")
+        for label, (timesteps, returns) in summary.curves.items():
+            seeds = [run.seed for run in runs if run.variant.label == label and run.finished]
+            for seed, row in zip(seeds, returns, strict=True):
+                csv_file.writelines(f"{label},{seed},{t},{r}\n" for t, r in zip(timesteps, row, strict=True))
+
+    lines = [
+        f"# Q-functional sweeps on {args.env} ({ALGO}, {args.seeds} seeds, {args.steps} steps; paper appendix)",
+        "",
+        f"Command: `{command_line('benchmarks.sweeps', argv)}`",
+        "",
+        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each; "
+        f"{run_counts(runs)}",
+        "",
+        settings_line(args).replace("`hyperparams/{algo}.yml`", f"`hyperparams/{ALGO}.yml`"),
+    ]
+    titles = {
+        "rank": "Legendre basis, rank 1-4 (appendix Figure 5)",
+        "basis": "basis family at rank 3 (appendix Figure 6)",
+        "bank": "precomputed bank vs features recomputed for every draw (appendix Figures 3-4)",
+    }
+    for sweep, variants in sweeps.items():
+        lines += ["", f"## {titles[sweep]}", "", RESULTS_HEADER, "|---|---|---|---|---|---|"]
+        for v in variants:
+            if v.label not in summary.final_returns:
+                lines.append(f"| {v.label} | 0 | not run yet | | | |")
+                continue
+            values = summary.final_returns[v.label]
+            point, low, high = iqm[v.label]
+            spread = values.std(ddof=1) if len(values) > 1 else 0.0
+            lines.append(
+                f"| {v.label} | {len(values)} | {values.mean():.1f} ± {spread:.1f} | {point:.1f} [{low:.1f}, {high:.1f}] "
+                f"| {summary.wall_speed[v.label]:.0f} | {summary.cpu_speed[v.label]:.0f} |"
+            )
+    failed: list[Run] = [run for run in runs if run.returncode not in (None, 0)]
+    for run in failed:
+        lines += ["", f"Run {run.variant.label} seed {run.seed} did not finish (exit {run.returncode}):", "", "```"]
+        lines += [run.stderr_tail, "```"]
+    if summary.curves:
+        plot(sweeps, summary.curves, args.env, args.output_dir / f"{name}.png")
+        lines += ["", f"![sweeps]({name}.png)"]
+    report = args.output_dir / f"{name}.md"
+    report.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return report
+
+
+def plot(sweeps: dict[str, list[Variant]], curves: dict[str, tuple[np.ndarray, np.ndarray]], env_id: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, len(sweeps), figsize=(6 * len(sweeps), 4.5), squeeze=False)
+    for axis, (sweep, variants) in zip(axes[0], sweeps.items(), strict=True):
+        draw_curves(axis, {v.label: curves[v.label] for v in variants if v.label in curves})
+        axis.set_title(f"{env_id}: {sweep} sweep")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,125 @@
+"""The benchmark scripts' smoke modes write their results files, with the expected columns; the compare runs resume."""
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+from torch import nn
+
+from benchmarks import policy_quality, sampling_sweep, speed, sweeps
+from sb3_qfunctional.compare import Variant, run_all
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path) as csv_file:
+        return list(csv.DictReader(csv_file))
+
+
+@pytest.fixture(scope="module")
+def shared_logs(tmp_path_factory) -> Path:
+    """One log folder for the scripts that train agents, so a later script can reuse an earlier one's runs."""
+    return tmp_path_factory.mktemp("logs")
+
+
+def test_speed_smoke_times_every_configuration(tmp_path):
+    report = speed.main(["--smoke", "--output-dir", str(tmp_path)])
+    rows = read_csv(tmp_path / "speed.csv")
+    assert list(rows[0]) == speed.CSV_COLUMNS.split(",")
+    # 2 k values x (the standard critic + 3 bases x 2 ranks x 2 samplings x 2 feature sources)
+    assert len(rows) == 2 * (1 + 3 * 2 * 2 * 2)
+    assert all(row["status"] == "ok" and float(row["ms_per_round"]) > 0 and int(row["rounds"]) >= 1 for row in rows)
+    assert all(float(row["peak_mb"]) > 0 for row in rows)
+    assert {row["sampling"] for row in rows} == {"shared", "per state"}
+    text = report.read_text()
+    assert "Command: `python -m benchmarks.speed --smoke" in text and "speedup over the standard critic" in text
+    assert (tmp_path / "speed.png").stat().st_size > 10_000
+
+
+def test_speed_reports_what_exceeds_the_memory_budget_instead_of_running_it(tmp_path):
+    speed.main(["--smoke", "--memory-budget-gb", "2e-4", "--bases", "legendre", "--output-dir", str(tmp_path)])
+    rows = read_csv(tmp_path / "speed.csv")
+    standard = [row for row in rows if row["method"] == "standard critic"]
+    assert standard[0]["status"] == "ok"  # k = 1: about 50 kB for 16 states
+    assert "over the 0.0002 GB memory budget" in standard[1]["status"] and standard[1]["rounds"] == "0"
+
+
+def test_peak_memory_counts_new_tensors_and_not_views_of_existing_ones():
+    import torch as th
+
+    existing = th.zeros(1000, 100)
+    assert speed.peak_memory_mb(lambda: existing[:10]) == 0
+    megabyte = speed.peak_memory_mb(lambda: th.ones(2**18) + 1)  # 1 MiB input, 1 MiB result
+    assert megabyte == pytest.approx(2.0)
+
+
+def test_policy_quality_smoke(shared_logs, tmp_path):
+    report = policy_quality.main(["--smoke", "--log-folder", str(shared_logs), "--output-dir", str(tmp_path)])
+    rows = read_csv(tmp_path / "policy_quality_Pendulum-v1_300.csv")
+    assert list(rows[0]) == policy_quality.CSV_COLUMNS.split(",")
+    assert {row["algo"] for row in rows} == {"ddpg", "td3", "qfunctional"} and len(rows) == 3 * 20
+    assert all(0 <= float(row["fraction_below"]) <= 1 for row in rows)
+    # a Q-functional picks the best of 1000 samples under its own critic: it beats nearly all random actions
+    q_functional = [float(row["fraction_below"]) for row in rows if row["algo"] == "qfunctional"]
+    assert min(q_functional) > 0.9
+    text = report.read_text()
+    assert "| qfunctional | 1 |" in text and "3 runs trained by this call" in text
+    assert (tmp_path / "policy_quality_Pendulum-v1_300.png").stat().st_size > 10_000
+
+
+def test_sampling_sweep_smoke_reuses_the_trained_agent(shared_logs, tmp_path):
+    if not (shared_logs / "Pendulum-v1_300" / "qfunctional_seed0" / "run.json").exists():
+        policy_quality.main(
+            ["--smoke", "--algos", "qfunctional", "--log-folder", str(shared_logs), "--output-dir", str(tmp_path)]
+        )
+    arguments = ["--smoke", "--algo", "qfunctional", "--log-folder", str(shared_logs), "--output-dir", str(tmp_path)]
+    report = sampling_sweep.main(arguments)
+    rows = read_csv(tmp_path / "sampling_sweep_Pendulum-v1_300.csv")
+    assert list(rows[0]) == sampling_sweep.CSV_COLUMNS.split(",")
+    assert [row["n_action_samples"] for row in rows] == ["1", "10"]
+    assert all(-2000 < float(row["return"]) <= 0 for row in rows)  # Pendulum's own (unclipped) returns
+    text = report.read_text()
+    assert "0 runs trained by this call, 1 reused" in text
+    assert "| 1 |" in text and "| 10 |" in text
+    assert (tmp_path / "sampling_sweep_Pendulum-v1_300.png").stat().st_size > 10_000
+
+
+def test_sweeps_smoke_trains_each_variant_once(tmp_path):
+    report = sweeps.main(["--smoke", "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path)])
+    rows = read_csv(tmp_path / "sweeps_Pendulum-v1_300.csv")
+    assert list(rows[0]) == sweeps.CSV_COLUMNS.split(",")
+    labels = {row["variant"] for row in rows}
+    expected = {f"legendre_rank{r}" for r in (1, 2, 3, 4)} | {"polynomial_rank3", "fourier_rank3", "legendre_rank3_recomputed"}
+    assert labels == expected
+    text = report.read_text()
+    assert "7 runs trained by this call" in text and "not run yet" not in text
+    assert text.count("| legendre_rank3 | 1 |") == 3  # the YAML setting is in every sweep, trained once
+    config = (tmp_path / "logs" / "Pendulum-v1_300" / "legendre_rank3_recomputed_seed0" / "run.json").read_text()
+    assert "use_action_bank=False" in config
+    assert (tmp_path / "sweeps_Pendulum-v1_300.png").stat().st_size > 10_000
+
+
+def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
+    files = Path(__file__).parents[1] / "sb3_qfunctional" / "hyperparams" / "qfunctional_td3.yml"
+    for env_id, settings in yaml.safe_load(files.read_text()).items():
+        assert eval(settings["policy_kwargs"], {"nn": nn}) == eval(sweeps.policy_kwargs(), {"nn": nn}), env_id
+
+
+def test_compare_runs_resume_and_stop(tmp_path):
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
+    variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))
+    first = run_all(variants=[variant], **arguments)[0]
+    assert first.finished and not first.reused and first.cpu_seconds > 0
+    record = json.loads((first.folder / "run.json").read_text())
+    assert record["returncode"] == 0 and record["command"] == first.command
+    again = run_all(variants=[variant], **arguments)[0]
+    assert again.reused and again.wall_seconds == first.wall_seconds
+    changed = Variant("td3", "td3", ("learning_starts:100", "batch_size:16"))  # another command: not reused
+    (tmp_path / "Pendulum-v1_200" / "STOP").touch()
+    stopped = run_all(variants=[changed], **arguments)[0]
+    assert stopped.returncode is None and not stopped.reused
+    with pytest.raises(ValueError, match="label"):
+        Variant("td3 fast", "td3")
+    with pytest.raises(ValueError, match="unique"):
+        run_all(variants=[variant, variant], **arguments)
