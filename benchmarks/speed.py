@@ -13,10 +13,13 @@ A configuration whose estimated memory exceeds ``--memory-budget-gb`` is reporte
 Each configuration is timed for ``--rounds`` rounds or ``--max-seconds``, whichever comes first (the table says how
 many rounds were timed), after one warm-up round.
 
-Writes ``speed.csv``, ``speed.md`` and ``speed.png`` to ``--output-dir`` (default ``benchmarks/results``).
+Writes ``speed.csv`` (a row as each configuration is measured, so an interrupted run keeps what it measured),
+``speed.md``, ``speed.png`` and ``speed_run.json`` (the command and machine) to ``--output-dir`` (default
+``benchmarks/results``); ``--report-only`` rewrites the markdown and the figure from the csv.
 """
 
 import argparse
+import json
 import math
 import statistics
 import time
@@ -174,11 +177,15 @@ def estimated_bytes(config: Config, batch: int, obs_dim: int, action_dim: int) -
     if config.method == "standard critic":
         return 4 * pairs * (obs_dim + 2 * action_dim + 3 * max(NET_ARCH) + 1)
     rows = config.k if config.sampling == "shared" else pairs
-    per_row = config.n_features + (3 * action_dim * (config.rank + 1) if config.features_from == "recomputed" else 0)
+    per_row = config.n_features  # the features gathered from the bank, or computed: then the running product, the
+    # factor of the next dimension and the 1-D values are alive at once (see ActionBasis._product_over_dimensions)
+    if config.features_from == "recomputed":
+        per_row = 3 * config.n_features + 3 * action_dim * (config.rank + 1)
     return 4 * (rows * per_row + pairs + batch * (config.n_features + 2 * max(NET_ARCH)))
 
 
-def run_benchmark(args: argparse.Namespace) -> list[dict[str, Any]]:
+def run_benchmark(args: argparse.Namespace, csv_path: Path) -> list[dict[str, Any]]:
+    """Time every configuration; each row is appended to ``csv_path`` as soon as it is measured."""
     device = th.device(args.device)
     rows: list[dict[str, Any]] = []
     for task in args.tasks:
@@ -228,18 +235,28 @@ def run_benchmark(args: argparse.Namespace) -> list[dict[str, Any]]:
                     times = time_rounds(evaluate, args.rounds, args.max_seconds, device)
                 row["rounds"], row["ms_per_round"] = len(times), statistics.median(times)
             rows.append(row)
+            with open(csv_path, "a") as csv_file:
+                csv_file.write(csv_row(row))
             name = f"{config.task} {config.method} {config.basis}{config.rank or ''} {config.sampling}/{config.features_from}"
             result = f"{row['ms_per_round']:.3f} ms ({row['rounds']} rounds, {row['peak_mb']:.1f} MB) {row['status']}"
             print(f"{name} k={config.k}: {result}", flush=True)
     return rows
 
 
-def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
-    columns = CSV_COLUMNS.split(",")
-    with open(path, "w") as csv_file:
-        csv_file.write(CSV_COLUMNS + "\n")
-        for row in rows:
-            csv_file.write(",".join(str(row[column]) for column in columns) + "\n")
+def csv_row(row: dict[str, Any]) -> str:
+    return ",".join(str(row[column]) for column in CSV_COLUMNS.split(",")) + "\n"
+
+
+def read_csv(path: Path) -> list[dict[str, Any]]:
+    """The rows of an earlier run's csv, typed as ``run_benchmark`` returns them."""
+    import csv
+
+    integers, floats = {"rank", "n_features", "k", "rounds", "bank_actions"}, {"ms_per_round", "peak_mb"}
+    with open(path) as csv_file:
+        return [
+            {key: int(value) if key in integers else float(value) if key in floats else value for key, value in row.items()}
+            for row in csv.DictReader(csv_file)
+        ]
 
 
 def find(rows: list[dict[str, Any]], **match: Any) -> dict[str, Any] | None:
@@ -280,57 +297,70 @@ def plot(rows: list[dict[str, Any]], tasks: list[str], main_rank: int, path: Pat
     plt.close(figure)
 
 
-def report(rows: list[dict[str, Any]], args: argparse.Namespace, argv: list[str] | None) -> list[str]:
+def report(rows: list[dict[str, Any]], args: argparse.Namespace, run: dict[str, str]) -> list[str]:
     lines = [
         "# Evaluation speed: standard critic vs Q-functional (paper Figure 3)",
         "",
-        f"Command: `{command_line('benchmarks.speed', argv)}`",
+        f"Command: `{run['command']}`",
         "",
-        f"Machine: {machine_description()}; device {args.device}",
+        f"Machine: {run['machine']}; device {args.device}",
         "",
         f"Batch of {args.batch_size} states, networks {NET_ARCH} (the critic with SB3's ReLU, the coefficient network with "
         "the paper's tanh), one critic. Time per round is the median over the timed rounds; peak memory counts the "
         "tensors created during one round.",
     ]
-    reference_k = args.reference_k
     for task in args.tasks:
-        standard = find(rows, task=task, method="standard critic", k=reference_k)
-        lines += ["", f"## {task} dimensions {DIMENSIONS[task]}: k = {reference_k}", ""]
+        standard = find(rows, task=task, method="standard critic", k=args.reference_k)
+        ks = [args.reference_k]
         if standard is None or not standard["rounds"]:
-            lines.append(f"The standard critic did not run at k = {reference_k} ({standard and standard['status']}).")
-            standard_ms = math.nan
-        else:
-            standard_ms = standard["ms_per_round"]
-            lines.append(
-                f"Standard critic: {standard_ms:.1f} ms per round ({standard['rounds']} rounds), "
-                f"peak {standard['peak_mb']:.0f} MB."
-            )
-        lines += [
-            "",
-            "| basis | rank | features | shared, bank | shared, recomputed | per state, bank | per state, recomputed "
-            "| speedup over the standard critic (shared, bank) | shared bank vs per-state bank |",
-            "|---|---|---|---|---|---|---|---|---|",
+            ran = [row["k"] for row in rows if row["task"] == task and row["method"] == "standard critic" and row["rounds"]]
+            ks += [max(ran)] if ran else []
+        for k in ks:
+            lines += ["", f"## {task} dimensions {DIMENSIONS[task]}: k = {k}", "", *speed_table(rows, task, k, args)]
+    return [*lines, "", "Full table (every k): the csv beside this file.", "", "![speed](speed.png)"]
+
+
+def ratio(numerator: float, denominator: float, digits: int) -> str:
+    return "n/a" if math.isnan(numerator) or math.isnan(denominator) else f"{numerator / denominator:.{digits}f}x"
+
+
+def speed_table(rows: list[dict[str, Any]], task: str, k: int, args: argparse.Namespace) -> list[str]:
+    """The standard critic's time at ``k`` and a table of every Q-functional configuration against it."""
+    standard = find(rows, task=task, method="standard critic", k=k)
+    if standard is None or not standard["rounds"]:
+        lines = [f"The standard critic did not run at k = {k} ({standard['status'] if standard else 'not in the sweep'})."]
+        standard_ms = math.nan
+    else:
+        standard_ms = standard["ms_per_round"]
+        lines = [
+            f"Standard critic: {standard_ms:.1f} ms per round ({standard['rounds']} rounds), "
+            f"peak {standard['peak_mb']:.0f} MB."
         ]
-        for basis in args.bases:
-            for rank in args.ranks:
-                cells, times = [], {}
-                for sampling in ("shared", "per state"):
-                    for features_from in ("bank", "recomputed"):
-                        row = find(rows, task=task, method="q-functional", basis=basis, rank=rank, k=reference_k,
-                                   sampling=sampling, features_from=features_from)  # fmt: skip
-                        if row is None or not row["rounds"]:
-                            cells.append(row["status"] if row else "not run")
-                            continue
-                        times[(sampling, features_from)] = row["ms_per_round"]
-                        cells.append(f"{row['ms_per_round']:.3f} ms, {row['peak_mb']:.1f} MB")
-                shared = times.get(("shared", "bank"), math.nan)
-                gather = times.get(("per state", "bank"), math.nan)
-                n_features = find(rows, task=task, method="q-functional", basis=basis, rank=rank)
-                lines.append(
-                    f"| {basis} | {rank} | {n_features['n_features'] if n_features else ''} | {' | '.join(cells)} "
-                    f"| {standard_ms / shared:.0f}x | {gather / shared:.1f}x |"
-                )
-    lines += ["", "Full table (every k): the csv beside this file.", "", "![speed](speed.png)"]
+    lines += [
+        "",
+        "| basis | rank | features | shared, bank | shared, recomputed | per state, bank | per state, recomputed "
+        "| speedup over the standard critic (shared, bank) | shared bank vs per-state bank |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for basis in args.bases:
+        for rank in args.ranks:
+            cells, times = [], {}
+            for sampling in ("shared", "per state"):
+                for features_from in ("bank", "recomputed"):
+                    row = find(rows, task=task, method="q-functional", basis=basis, rank=rank, k=k, sampling=sampling,
+                               features_from=features_from)  # fmt: skip
+                    if row is None or not row["rounds"]:
+                        cells.append(row["status"] if row else "not run")
+                        continue
+                    times[(sampling, features_from)] = row["ms_per_round"]
+                    cells.append(f"{row['ms_per_round']:.3f} ms, {row['peak_mb']:.1f} MB")
+            shared = times.get(("shared", "bank"), math.nan)
+            gather = times.get(("per state", "bank"), math.nan)
+            any_row = find(rows, task=task, method="q-functional", basis=basis, rank=rank)
+            lines.append(
+                f"| {basis} | {rank} | {any_row['n_features'] if any_row else ''} | {' | '.join(cells)} "
+                f"| {ratio(standard_ms, shared, 0)} | {ratio(gather, shared, 1)} |"
+            )
     return lines
 
 
@@ -350,6 +380,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--output-dir", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
+    parser.add_argument(
+        "--report-only", action="store_true", help="time nothing: rewrite speed.md and speed.png from speed.csv"
+    )
     args = parser.parse_args(argv)
     if args.smoke:
         args.tasks, args.ranks, args.ks, args.reference_k = ["Hopper-v5"], [1, 2], [1, 10], 10
@@ -363,13 +396,22 @@ def main(argv: list[str] | None = None) -> Path:
     """Run the benchmark; returns the markdown report's path."""
     args = parse_args(argv)
     th.set_num_threads(args.threads)
-    rows = run_benchmark(args)
     args.output_dir.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, args.output_dir / "speed.csv")
+    csv_path = args.output_dir / "speed.csv"
+    run_path = args.output_dir / "speed_run.json"  # the command and machine of the timing run, for --report-only
+    if args.report_only:
+        rows = read_csv(csv_path)
+        args.tasks = [task for task in args.tasks if any(row["task"] == task for row in rows)]
+        run = json.loads(run_path.read_text())
+    else:
+        run = {"command": command_line("benchmarks.speed", argv), "machine": machine_description()}
+        run_path.write_text(json.dumps(run, indent=1) + "\n")
+        csv_path.write_text(CSV_COLUMNS + "\n")  # rows are added as they are measured: an interrupted run keeps them
+        rows = run_benchmark(args, csv_path)
     main_rank = 3 if 3 in args.ranks else args.ranks[-1]
     plot(rows, args.tasks, main_rank, args.output_dir / "speed.png")
     path = args.output_dir / "speed.md"
-    path.write_text("\n".join(report(rows, args, argv)) + "\n")
+    path.write_text("\n".join(report(rows, args, run)) + "\n")
     return path
 
 

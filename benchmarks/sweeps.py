@@ -62,6 +62,10 @@ def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_arguments(parser, seeds=3, steps=20_000, env="Pendulum-v1")
     parser.add_argument("--sweeps", nargs="+", default=list(SWEEPS), choices=SWEEPS)
+    parser.add_argument(
+        "--only", nargs="+", default=None, metavar="LABEL",
+        help="train only these variants (e.g. to split the sweep over processes or machines); the report covers all",
+    )  # fmt: skip
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
     if args.smoke:
@@ -72,9 +76,17 @@ def main(argv: list[str] | None = None) -> Path:
 
     sweeps = sweep_variants(args.sweeps, args.params)
     unique = list({v.label: v for variants in sweeps.values() for v in variants}.values())
+    if args.only is not None:
+        unknown = set(args.only) - {v.label for v in unique}
+        if unknown:
+            parser.error(f"--only: unknown variants {sorted(unknown)}; choose from {[v.label for v in unique]}")
+        run_all(
+            args.env, [v for v in unique if v.label in args.only], args.seeds, args.steps, args.eval_freq,
+            args.eval_episodes, args.log_folder, jobs=args.jobs, rerun=args.rerun, train=not args.report_only,
+        )  # fmt: skip
     runs = run_all(
         args.env, unique, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
-        jobs=args.jobs, rerun=args.rerun, train=not args.report_only,
+        jobs=args.jobs, rerun=args.rerun and args.only is None, train=not args.report_only and args.only is None,
     )  # fmt: skip
     summary = summarise(runs, args.env, args.steps)
     iqm = iqm_with_ci(summary.final_returns, args.bootstrap_reps) if summary.final_returns else {}

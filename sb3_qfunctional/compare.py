@@ -104,7 +104,8 @@ class Run:
             record = json.loads((self.folder / "run.json").read_text())
         except (OSError, ValueError):
             return False
-        if record.get("command") != self.command or record.get("returncode") != 0:
+        recorded = record.get("command") or [""]
+        if recorded[1:] != self.command[1:] or record.get("returncode") != 0:  # the interpreter's path may differ
             return False
         self.wall_seconds, self.cpu_seconds = record["wall_seconds"], record["cpu_seconds"]
         self.returncode, self.reused = 0, True

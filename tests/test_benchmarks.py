@@ -35,6 +35,10 @@ def test_speed_smoke_times_every_configuration(tmp_path):
     text = report.read_text()
     assert "Command: `python -m benchmarks.speed --smoke" in text and "speedup over the standard critic" in text
     assert (tmp_path / "speed.png").stat().st_size > 10_000
+    (tmp_path / "speed.png").unlink()
+    again = speed.main(["--report-only", "--output-dir", str(tmp_path)]).read_text()  # from the csv, timing nothing
+    assert again.splitlines()[:3] == text.splitlines()[:3]  # the timing run's command
+    assert again.count("\n| legendre |") == 2 and (tmp_path / "speed.png").exists()
 
 
 def test_speed_reports_what_exceeds_the_memory_budget_instead_of_running_it(tmp_path):
@@ -123,3 +127,11 @@ def test_compare_runs_resume_and_stop(tmp_path):
         Variant("td3 fast", "td3")
     with pytest.raises(ValueError, match="unique"):
         run_all(variants=[variant, variant], **arguments)
+
+
+def test_sweeps_only_trains_the_listed_variants_and_reports_the_rest_as_not_run(tmp_path):
+    arguments = ["--smoke", "--sweeps", "rank", "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path)]
+    with pytest.raises(SystemExit):
+        sweeps.main([*arguments, "--only", "legendre_rank9"])
+    text = sweeps.main([*arguments, "--only", "legendre_rank1"]).read_text()
+    assert "| legendre_rank1 | 1 |" in text and text.count("not run yet") == 3
