@@ -400,8 +400,13 @@ def main(argv: list[str] | None = None) -> Path:
     csv_path = args.output_dir / "speed.csv"
     run_path = args.output_dir / "speed_run.json"  # the command and machine of the timing run, for --report-only
     if args.report_only:
-        rows = read_csv(csv_path)
-        args.tasks = [task for task in args.tasks if any(row["task"] == task for row in rows)]
+        rows = read_csv(csv_path)  # report on what the csv holds
+        q_rows = [row for row in rows if row["method"] == "q-functional"]
+        args.tasks = list(dict.fromkeys(row["task"] for row in rows))
+        args.bases = list(dict.fromkeys(row["basis"] for row in q_rows))
+        args.ranks = sorted({row["rank"] for row in q_rows})
+        if args.reference_k not in {row["k"] for row in rows}:
+            raise SystemExit(f"--reference-k {args.reference_k} is not among the k values of {csv_path}")
         run = json.loads(run_path.read_text())
     else:
         run = {"command": command_line("benchmarks.speed", argv), "machine": machine_description()}

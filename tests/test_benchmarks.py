@@ -36,7 +36,7 @@ def test_speed_smoke_times_every_configuration(tmp_path):
     assert "Command: `python -m benchmarks.speed --smoke" in text and "speedup over the standard critic" in text
     assert (tmp_path / "speed.png").stat().st_size > 10_000
     (tmp_path / "speed.png").unlink()
-    again = speed.main(["--report-only", "--output-dir", str(tmp_path)]).read_text()  # from the csv, timing nothing
+    again = speed.main(["--report-only", "--reference-k", "10", "--output-dir", str(tmp_path)]).read_text()  # timing nothing
     assert again.splitlines()[:3] == text.splitlines()[:3]  # the timing run's command
     assert again.count("\n| legendre |") == 2 and (tmp_path / "speed.png").exists()
 
