@@ -76,17 +76,12 @@ def main(argv: list[str] | None = None) -> Path:
 
     sweeps = sweep_variants(args.sweeps, args.params)
     unique = list({v.label: v for variants in sweeps.values() for v in variants}.values())
-    if args.only is not None:
-        unknown = set(args.only) - {v.label for v in unique}
-        if unknown:
-            parser.error(f"--only: unknown variants {sorted(unknown)}; choose from {[v.label for v in unique]}")
-        run_all(
-            args.env, [v for v in unique if v.label in args.only], args.seeds, args.steps, args.eval_freq,
-            args.eval_episodes, args.log_folder, jobs=args.jobs, rerun=args.rerun, train=not args.report_only,
-        )  # fmt: skip
+    if args.only is not None and set(args.only) - {v.label for v in unique}:
+        unknown = sorted(set(args.only) - {v.label for v in unique})
+        parser.error(f"--only: unknown variants {unknown}; choose from {[v.label for v in unique]}")
     runs = run_all(
         args.env, unique, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
-        jobs=args.jobs, rerun=args.rerun and args.only is None, train=not args.report_only and args.only is None,
+        jobs=args.jobs, rerun=args.rerun, train=not args.report_only, only=args.only,
     )  # fmt: skip
     summary = summarise(runs, args.env, args.steps)
     iqm = iqm_with_ci(summary.final_returns, args.bootstrap_reps) if summary.final_returns else {}

@@ -18,13 +18,14 @@ training it again (``--rerun`` retrains), so a long comparison can be spread ove
 
 import argparse
 import datetime
+import hashlib
 import json
 import os
 import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -98,18 +99,54 @@ class Run:
         register()
         return ALGOS[self.variant.algo].load(self.model_path(env_id), **kwargs)
 
-    def load_record(self) -> bool:
-        """Take timings from this folder's ``run.json`` if it records the same command finishing; True if it did."""
+    def load_record(self) -> None:
+        """
+        Take the outcome of an earlier call from this folder's ``run.json``: a finished run (``reused``), or a failed
+        one (its exit status and stderr, to report; it is trained again). A finished run of different settings is an
+        error rather than something to delete.
+        """
         try:
             record = json.loads((self.folder / "run.json").read_text())
         except (OSError, ValueError):
-            return False
-        recorded = record.get("command") or [""]
-        if recorded[1:] != self.command[1:] or record.get("returncode") != 0:  # the interpreter's path may differ
-            return False
-        self.wall_seconds, self.cpu_seconds = record["wall_seconds"], record["cpu_seconds"]
-        self.returncode, self.reused = 0, True
-        return True
+            return
+        same_command = comparable(record.get("command") or []) == comparable(self.command)
+        settings = record.get("settings", self.settings)  # absent from records of older versions
+        if record.get("returncode") == 0 and not (same_command and settings == self.settings):
+            raise ValueError(
+                f"{self.folder} holds a finished run with other settings (command {record.get('command')}, "
+                f"settings {settings}); use another --log-folder, or --rerun to replace it"
+            )
+        if record.get("returncode") == 0:
+            self.wall_seconds, self.cpu_seconds = record["wall_seconds"], record["cpu_seconds"]
+            self.returncode, self.reused = 0, True
+        else:
+            self.returncode = record.get("returncode")
+            self.stderr_tail = _read_tail(self.folder / "stderr.txt")
+
+    @property
+    def settings(self) -> dict[str, str]:
+        """What the command line does not show: the YAML file's hash and the package version."""
+        from sb3_qfunctional import __version__
+
+        yaml_file = Path(__file__).parent / "hyperparams" / f"{self.variant.algo}.yml"
+        digest = hashlib.sha256(yaml_file.read_bytes()).hexdigest()[:16] if yaml_file.exists() else "none"
+        return {"yaml_sha256": digest, "sb3_qfunctional": __version__}
+
+
+def _read_tail(path: Path, n_chars: int = 3000) -> str:
+    try:
+        return path.read_text()[-n_chars:]
+    except OSError:
+        return ""
+
+
+def comparable(command: Sequence[str]) -> list[str]:
+    """A run's command without the interpreter's path and with the log folder resolved (however it was spelled)."""
+    command = list(command[1:])
+    for index, argument in enumerate(command[:-1]):
+        if argument == "-f":
+            command[index + 1] = str(Path(command[index + 1]).resolve())
+    return command
 
 
 def train_command(
@@ -125,7 +162,42 @@ def train_command(
 
 
 def run_one(run: Run) -> Run:
-    """Train one run in a fresh folder (one torch thread) and record its wall-clock and CPU time in ``run.json``."""
+    """
+    Train one run in a fresh folder (one torch thread) and record its wall-clock and CPU time in ``run.json``.
+    A lock file beside the folder keeps a second process (another call on the same log folder) from training the
+    same run at the same time: that process skips it.
+    """
+    lock = run.folder.with_name(run.folder.name + ".lock")
+    if not _acquire(lock):
+        return run
+    try:
+        return _train(run)
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _acquire(lock: Path) -> bool:
+    """Create ``lock`` holding this process's id; False if a live process holds it (a dead one's lock is taken over)."""
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(2):
+        try:
+            descriptor = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                os.kill(int(lock.read_text() or "0"), 0)
+                return False  # held by a live process
+            except (ProcessLookupError, ValueError):
+                lock.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            except PermissionError:
+                return False  # a live process of another user
+        with os.fdopen(descriptor, "w") as handle:
+            handle.write(str(os.getpid()))
+        return True
+    return False
+
+
+def _train(run: Run) -> Run:
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
     shutil.rmtree(run.folder, ignore_errors=True)
     run.folder.mkdir(parents=True)
@@ -136,9 +208,10 @@ def run_one(run: Run) -> Run:
     process.returncode = run.returncode = os.waitstatus_to_exitcode(status)
     run.wall_seconds = time.perf_counter() - start
     run.cpu_seconds = usage.ru_utime + usage.ru_stime
-    run.stderr_tail = (run.folder / "stderr.txt").read_text()[-3000:]
+    run.stderr_tail = _read_tail(run.folder / "stderr.txt")
     record = {
         "command": run.command,
+        "settings": run.settings,
         "returncode": run.returncode,
         "wall_seconds": run.wall_seconds,
         "cpu_seconds": run.cpu_seconds,
@@ -159,6 +232,7 @@ def run_all(
     jobs: int = 2,
     rerun: bool = False,
     train: bool = True,
+    only: Collection[str] | None = None,
 ) -> list[Run]:
     """
     Train (or reuse) every (variant, seed) run; seed-major order, so an interrupted call leaves whole seeds.
@@ -167,7 +241,9 @@ def run_all(
     finish and are recorded), to free the machine without losing work.
 
     :param rerun: retrain runs that have already finished
-    :param train: False to only collect the runs that have finished (the others come back with ``returncode=None``)
+    :param train: False to only collect the runs that have finished (the others come back with ``returncode=None``,
+        or the exit status of their last failed attempt)
+    :param only: train only the variants with these labels (all runs are collected and returned)
     """
     labels = [variant.label for variant in variants]
     if len(set(labels)) != len(labels):
@@ -181,8 +257,10 @@ def run_all(
             if not rerun:
                 run.load_record()
             runs.append(run)
-    pending = [run for run in runs if not run.finished]
+    pending = [run for run in runs if not run.finished and (only is None or run.variant.label in only)]
     stop_file = root / "STOP"
+    if train and pending and stop_file.exists():
+        print(f"{stop_file} exists: no new runs start (delete it to train)", file=sys.stderr)
 
     def start(run: Run) -> Run:
         return run if stop_file.exists() else run_one(run)
@@ -290,7 +368,7 @@ def write_results(
         )
     not_run = [f"{run.variant.label} seed {run.seed}" for run in runs if run.returncode is None]
     if not_run:
-        lines += ["", f"Not run yet (did not fit in the time so far): {', '.join(not_run)}."]
+        lines += ["", f"Not run yet: {', '.join(not_run)}."]
     for run in runs:
         if run.returncode not in (None, 0):
             lines += ["", f"Run {run.variant.label} seed {run.seed} did not finish (exit {run.returncode}):", "", "```"]
@@ -329,8 +407,10 @@ def settings_line(args: argparse.Namespace) -> str:
 
 def run_counts(runs: Sequence[Run]) -> str:
     reused = sum(run.reused for run in runs)
-    trained = sum(run.returncode is not None and not run.reused for run in runs)
-    return f"{trained} runs trained by this call, {reused} reused from earlier calls with the same command"
+    trained = sum(run.finished and not run.reused for run in runs)
+    text = f"{trained} runs trained by this call, {reused} reused from earlier calls with the same command"
+    stop_files = {run.folder.parent / "STOP" for run in runs if (run.folder.parent / "STOP").exists()}
+    return text + "".join(f"; {path} exists, so no new runs were started" for path in sorted(stop_files))
 
 
 def main(argv: list[str] | None = None) -> Path:

@@ -9,7 +9,7 @@ import yaml
 from torch import nn
 
 from benchmarks import policy_quality, sampling_sweep, speed, sweeps
-from sb3_qfunctional.compare import Variant, run_all
+from sb3_qfunctional.compare import Variant, run_all, run_counts
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -110,23 +110,51 @@ def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
         assert eval(settings["policy_kwargs"], {"nn": nn}) == eval(sweeps.policy_kwargs(), {"nn": nn}), env_id
 
 
-def test_compare_runs_resume_and_stop(tmp_path):
+def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
     arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
     variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))
     first = run_all(variants=[variant], **arguments)[0]
     assert first.finished and not first.reused and first.cpu_seconds > 0
     record = json.loads((first.folder / "run.json").read_text())
-    assert record["returncode"] == 0 and record["command"] == first.command
+    assert record["returncode"] == 0 and record["command"] == first.command and "yaml_sha256" in record["settings"]
     again = run_all(variants=[variant], **arguments)[0]
     assert again.reused and again.wall_seconds == first.wall_seconds
-    changed = Variant("td3", "td3", ("learning_starts:100", "batch_size:16"))  # another command: not reused
+    monkeypatch.chdir(tmp_path)  # the same folder spelled relative to the working directory: still reused
+    assert run_all(variants=[variant], **{**arguments, "log_folder": Path(".")})[0].reused
+    changed = Variant("td3", "td3", ("learning_starts:100", "batch_size:16"))  # other settings in a finished run's folder
+    with pytest.raises(ValueError, match="holds a finished run with other settings"):
+        run_all(variants=[changed], **arguments)
     (tmp_path / "Pendulum-v1_200" / "STOP").touch()
-    stopped = run_all(variants=[changed], **arguments)[0]
-    assert stopped.returncode is None and not stopped.reused
+    other = Variant("td3_small", "td3", ("learning_starts:100", "batch_size:16"))
+    stopped = run_all(variants=[other], **arguments)
+    assert stopped[0].returncode is None and not stopped[0].reused
+    assert "STOP exists, so no new runs were started" in run_counts(stopped)
     with pytest.raises(ValueError, match="label"):
         Variant("td3 fast", "td3")
     with pytest.raises(ValueError, match="unique"):
         run_all(variants=[variant, variant], **arguments)
+
+
+def test_a_failed_run_is_reported_with_its_error_and_retrained(tmp_path):
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
+    broken = Variant("td3", "td3", ('policy_kwargs:"dict(rank=3)"',))  # TD3's policy has no rank: the run fails
+    failed = run_all(variants=[broken], **arguments)[0]
+    assert failed.returncode not in (None, 0) and failed.stderr_tail
+    reported = run_all(variants=[broken], train=False, **arguments)[0]  # a later --report-only call still shows it
+    assert reported.returncode == failed.returncode and reported.stderr_tail == failed.stderr_tail
+
+
+def test_a_run_locked_by_a_live_process_is_left_to_it(tmp_path):
+    import os
+
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
+    variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))
+    lock = tmp_path / "Pendulum-v1_200" / "td3_seed0.lock"
+    lock.parent.mkdir()
+    lock.write_text(str(os.getpid()))  # this test's process is alive: another worker holds the run
+    assert run_all(variants=[variant], **arguments)[0].returncode is None
+    lock.write_text("999999999")  # a dead process's lock is taken over
+    assert run_all(variants=[variant], **arguments)[0].finished and not lock.exists()
 
 
 def test_sweeps_only_trains_the_listed_variants_and_reports_the_rest_as_not_run(tmp_path):
