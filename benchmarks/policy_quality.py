@@ -25,7 +25,7 @@ import numpy as np
 import torch as th
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
-from sb3_qfunctional.compare import Run, Variant, add_run_arguments, run_all, run_counts
+from sb3_qfunctional.compare import Run, Variant, add_run_arguments, run_all, run_counts, use_smoke_folders
 from sb3_qfunctional.reporting import command_line, machine_description
 
 CSV_COLUMNS = "algo,seed,state,fraction_below"
@@ -113,7 +113,11 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--chunk", type=int, default=16, help="states evaluated at once")
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
+    for name in ("n_states", "n_random_actions", "chunk"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.smoke:
+        use_smoke_folders(args)
         args.env, args.steps, args.seeds, args.n_states, args.n_random_actions = "Pendulum-v1", 300, 1, 20, 100
         args.eval_freq, args.eval_episodes, args.params = 100, 1, ["learning_starts:100", "batch_size:32"]
     if args.eval_freq is None:

@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from sb3_qfunctional.compare import Variant, add_run_arguments, run_all, run_counts
+from sb3_qfunctional.compare import Variant, add_run_arguments, run_all, run_counts, use_smoke_folders
 from sb3_qfunctional.reporting import command_line, machine_description
 
 CSV_COLUMNS = "algo,seed,n_action_samples,episode,return,mean_selected_q"
@@ -85,7 +85,10 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--sweep-episodes", type=int, default=10, help="evaluation episodes per setting and agent")
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
+    if min(args.samples) < 1 or args.sweep_episodes < 1:
+        parser.error("--samples and --sweep-episodes must be at least 1")
     if args.smoke:
+        use_smoke_folders(args)
         args.env, args.steps, args.seeds, args.samples, args.sweep_episodes = "Pendulum-v1", 300, 1, [1, 10], 1
         args.eval_freq, args.eval_episodes, args.params = 100, 1, ["learning_starts:100", "batch_size:32"]
     if args.eval_freq is None:

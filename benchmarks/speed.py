@@ -10,8 +10,8 @@ Every timed round includes everything one evaluation needs: the network pass(es)
 features and the Q-values ``[batch, k]``. Peak memory is that of the tensors created during one round (network
 weights, the bank and the observations exist before and are not counted; the bank's size is listed separately).
 A configuration whose estimated memory exceeds ``--memory-budget-gb`` is reported as over budget instead of run.
-Each configuration is timed for ``--rounds`` rounds or ``--max-seconds``, whichever comes first (the table says how
-many rounds were timed), after one warm-up round.
+Each configuration is timed for ``--rounds`` rounds or ``--max-seconds``, whichever comes first but at least
+``--min-rounds`` (the table says how many rounds were timed), after one warm-up round.
 
 Writes ``speed.csv`` (a row as each configuration is measured, so an interrupted run keeps what it measured),
 ``speed.md``, ``speed.png`` and ``speed_run.json`` (the command and machine) to ``--output-dir`` (default
@@ -22,6 +22,7 @@ import argparse
 import json
 import math
 import statistics
+import tempfile
 import time
 import weakref
 from collections.abc import Callable
@@ -45,6 +46,7 @@ DIMENSIONS = {"Hopper-v5": (11, 3), "Humanoid-v5": (348, 17)}
 BASES = ("legendre", "polynomial", "fourier")
 K_VALUES = (1, 3, 10, 30, 100, 300, 1000, 3000, 10000)
 NET_ARCH = [256, 256]
+DEFAULT_OUTPUT_DIR = Path("benchmarks/results")
 CSV_COLUMNS = "task,method,basis,rank,n_features,sampling,features_from,k,rounds,ms_per_round,peak_mb,bank_actions,status"
 
 
@@ -106,13 +108,18 @@ def synchronize(device: th.device) -> None:
         th.cuda.synchronize(device)
 
 
-def time_rounds(function: Callable[[], Any], rounds: int, max_seconds: float, device: th.device) -> list[float]:
-    """Milliseconds of each timed round: one warm-up round, then up to ``rounds`` within ``max_seconds``."""
+def time_rounds(
+    function: Callable[[], Any], rounds: int, max_seconds: float, device: th.device, min_rounds: int = 3
+) -> list[float]:
+    """
+    Milliseconds of each timed round: one warm-up round, then up to ``rounds``, stopping after ``max_seconds``
+    once at least ``min_rounds`` are timed.
+    """
     function()
     synchronize(device)
     times: list[float] = []
     started = time.perf_counter()
-    while len(times) < rounds and (not times or time.perf_counter() - started < max_seconds):
+    while len(times) < rounds and (len(times) < min_rounds or time.perf_counter() - started < max_seconds):
         start = time.perf_counter()
         function()
         synchronize(device)
@@ -175,7 +182,7 @@ def estimated_bytes(config: Config, batch: int, obs_dim: int, action_dim: int) -
     """A generous estimate of one round's working memory, to skip what would not fit before trying it."""
     pairs = batch * config.k
     if config.method == "standard critic":
-        return 4 * pairs * (obs_dim + 2 * action_dim + 3 * max(NET_ARCH) + 1)
+        return 4 * pairs * (2 * obs_dim + 3 * action_dim + 3 * max(NET_ARCH) + 1)  # the obs copied by repeat and cat
     rows = config.k if config.sampling == "shared" else pairs
     per_row = config.n_features  # the features gathered from the bank, or computed: then the running product, the
     # factor of the next dimension and the 1-D values are alive at once (see ActionBasis._product_over_dimensions)
@@ -232,7 +239,7 @@ def run_benchmark(args: argparse.Namespace, csv_path: Path) -> list[dict[str, An
                 evaluate = make_round()
                 with th.no_grad():
                     row["peak_mb"] = peak_memory_mb(evaluate)
-                    times = time_rounds(evaluate, args.rounds, args.max_seconds, device)
+                    times = time_rounds(evaluate, args.rounds, args.max_seconds, device, min(args.min_rounds, args.rounds))
                 row["rounds"], row["ms_per_round"] = len(times), statistics.median(times)
             rows.append(row)
             with open(csv_path, "a") as csv_file:
@@ -297,18 +304,27 @@ def plot(rows: list[dict[str, Any]], tasks: list[str], main_rank: int, path: Pat
     plt.close(figure)
 
 
-def report(rows: list[dict[str, Any]], args: argparse.Namespace, run: dict[str, str]) -> list[str]:
+RUN_SETTINGS = ("batch_size", "device", "threads", "rounds", "min_rounds", "max_seconds", "memory_budget_gb", "bank_memory_mb")
+
+
+def report(rows: list[dict[str, Any]], args: argparse.Namespace, run: dict[str, Any]) -> list[str]:
+    """The markdown report; ``run`` holds the timing run's command, machine and settings (``speed_run.json``)."""
+    settings = run.get("settings", {})
     lines = [
         "# Evaluation speed: standard critic vs Q-functional (paper Figure 3)",
         "",
         f"Command: `{run['command']}`",
         "",
-        f"Machine: {run['machine']}; device {args.device}",
+        f"Machine: {run['machine']}",
         "",
-        f"Batch of {args.batch_size} states, networks {NET_ARCH} (the critic with SB3's ReLU, the coefficient network with "
-        "the paper's tanh), one critic. Time per round is the median over the timed rounds; peak memory counts the "
-        "tensors created during one round.",
+        f"Timing settings: {', '.join(f'{key} {value}' for key, value in settings.items())}.",
+        "",
+        f"Networks {NET_ARCH} (the critic with SB3's ReLU, the coefficient network with the paper's tanh), one critic. "
+        "Time per round is the median over the timed rounds; peak memory counts the tensors created during one round "
+        "(the bank, built before, is listed separately: its actions and their features).",
     ]
+    if run.get("note"):
+        lines += ["", f"Note: {run['note']}"]
     for task in args.tasks:
         standard = find(rows, task=task, method="standard critic", k=args.reference_k)
         ks = [args.reference_k]
@@ -338,9 +354,9 @@ def speed_table(rows: list[dict[str, Any]], task: str, k: int, args: argparse.Na
         ]
     lines += [
         "",
-        "| basis | rank | features | shared, bank | shared, recomputed | per state, bank | per state, recomputed "
+        "| basis | rank | features | bank | shared, bank | shared, recomputed | per state, bank | per state, recomputed "
         "| speedup over the standard critic (shared, bank) | shared bank vs per-state bank |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for basis in args.bases:
         for rank in args.ranks:
@@ -357,8 +373,12 @@ def speed_table(rows: list[dict[str, Any]], task: str, k: int, args: argparse.Na
             shared = times.get(("shared", "bank"), math.nan)
             gather = times.get(("per state", "bank"), math.nan)
             any_row = find(rows, task=task, method="q-functional", basis=basis, rank=rank)
+            bank = ""
+            if any_row:
+                bank_mb = any_row["bank_actions"] * (any_row["n_features"] + DIMENSIONS[task][1]) * 4 / 2**20
+                bank = f"{any_row['n_features']} | {any_row['bank_actions']} actions, {bank_mb:.0f} MB"
             lines.append(
-                f"| {basis} | {rank} | {any_row['n_features'] if any_row else ''} | {' | '.join(cells)} "
+                f"| {basis} | {rank} | {bank or ' | '} | {' | '.join(cells)} "
                 f"| {ratio(standard_ms, shared, 0)} | {ratio(gather, shared, 1)} |"
             )
     return lines
@@ -374,17 +394,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch-size", type=int, default=1024)
     parser.add_argument("--rounds", type=int, default=100)
     parser.add_argument("--max-seconds", type=float, default=3.0, help="time limit per configuration")
+    parser.add_argument("--min-rounds", type=int, default=3, help="rounds timed even past --max-seconds")
     parser.add_argument("--memory-budget-gb", type=float, default=4.0)
     parser.add_argument("--bank-memory-mb", type=float, default=1024.0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--output-dir", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument("--output-dir", type=Path, default=DEFAULT_OUTPUT_DIR, help="smoke runs: a temporary folder")
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     parser.add_argument(
         "--report-only", action="store_true", help="time nothing: rewrite speed.md and speed.png from speed.csv"
     )
     args = parser.parse_args(argv)
     if args.smoke:
+        if args.output_dir == DEFAULT_OUTPUT_DIR:  # never overwrite the committed results with a toy run
+            args.output_dir = Path(tempfile.mkdtemp(prefix="speed-smoke-"))
         args.tasks, args.ranks, args.ks, args.reference_k = ["Hopper-v5"], [1, 2], [1, 10], 10
         args.batch_size, args.rounds, args.max_seconds, args.bank_memory_mb = 16, 3, 0.5, 1.0
     if args.reference_k not in args.ks:
@@ -400,6 +423,8 @@ def main(argv: list[str] | None = None) -> Path:
     csv_path = args.output_dir / "speed.csv"
     run_path = args.output_dir / "speed_run.json"  # the command and machine of the timing run, for --report-only
     if args.report_only:
+        if not csv_path.exists() or not run_path.exists():
+            raise SystemExit(f"--report-only needs {csv_path} and {run_path} from a timing run")
         rows = read_csv(csv_path)  # report on what the csv holds
         q_rows = [row for row in rows if row["method"] == "q-functional"]
         args.tasks = list(dict.fromkeys(row["task"] for row in rows))
@@ -409,7 +434,11 @@ def main(argv: list[str] | None = None) -> Path:
             raise SystemExit(f"--reference-k {args.reference_k} is not among the k values of {csv_path}")
         run = json.loads(run_path.read_text())
     else:
-        run = {"command": command_line("benchmarks.speed", argv), "machine": machine_description()}
+        run = {
+            "command": command_line("benchmarks.speed", argv),
+            "machine": machine_description(),
+            "settings": {key: getattr(args, key) for key in RUN_SETTINGS},
+        }
         run_path.write_text(json.dumps(run, indent=1) + "\n")
         csv_path.write_text(CSV_COLUMNS + "\n")  # rows are added as they are measured: an interrupted run keeps them
         rows = run_benchmark(args, csv_path)
@@ -417,6 +446,7 @@ def main(argv: list[str] | None = None) -> Path:
     plot(rows, args.tasks, main_rank, args.output_dir / "speed.png")
     path = args.output_dir / "speed.md"
     path.write_text("\n".join(report(rows, args, run)) + "\n")
+    print(f"wrote {path}")
     return path
 
 

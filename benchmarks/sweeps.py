@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from sb3_qfunctional.compare import (
+    use_smoke_folders,
     RESULTS_HEADER,
     Run,
     Variant,
@@ -69,6 +70,7 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
     if args.smoke:
+        use_smoke_folders(args)
         args.steps, args.seeds, args.eval_freq, args.eval_episodes = 300, 1, 100, 1
         args.params = ["learning_starts:100", "batch_size:32"]
     if args.eval_freq is None:

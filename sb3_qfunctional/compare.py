@@ -24,6 +24,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -34,6 +35,9 @@ from typing import Any
 import numpy as np
 
 from sb3_qfunctional.reporting import command_line, machine_description
+
+DEFAULT_LOG_FOLDER = Path("logs/compare")
+DEFAULT_OUTPUT_DIR = Path("benchmarks/results")
 
 
 @dataclass(frozen=True)
@@ -387,11 +391,21 @@ def add_run_arguments(parser: argparse.ArgumentParser, seeds: int, steps: int, e
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--jobs", type=int, default=2, help="training processes at a time")
     parser.add_argument("--params", nargs="*", default=[], help="passed to every run's -params (e.g. learning_starts:100)")
-    parser.add_argument("--log-folder", type=Path, default=Path("logs/compare"))
-    parser.add_argument("--output-dir", type=Path, default=Path("benchmarks/results"))
+    parser.add_argument("--log-folder", type=Path, default=DEFAULT_LOG_FOLDER)
+    parser.add_argument("--output-dir", type=Path, default=DEFAULT_OUTPUT_DIR)
     parser.add_argument("--bootstrap-reps", type=int, default=2000)
     parser.add_argument("--rerun", action="store_true", help="retrain runs that have already finished")
     parser.add_argument("--report-only", action="store_true", help="train nothing; report the runs finished so far")
+
+
+def use_smoke_folders(args: argparse.Namespace) -> None:
+    """For a ``--smoke`` run: a temporary log folder and output folder unless given, so no toy result lands in the
+    committed results or mixes with real runs."""
+    if args.log_folder == DEFAULT_LOG_FOLDER or args.output_dir == DEFAULT_OUTPUT_DIR:
+        folder = Path(tempfile.mkdtemp(prefix="smoke-"))
+        args.log_folder = folder / "logs" if args.log_folder == DEFAULT_LOG_FOLDER else args.log_folder
+        args.output_dir = folder if args.output_dir == DEFAULT_OUTPUT_DIR else args.output_dir
+        print(f"smoke run: writing to {args.output_dir}, training in {args.log_folder}")
 
 
 def settings_line(args: argparse.Namespace) -> str:

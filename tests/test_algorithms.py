@@ -141,7 +141,7 @@ def test_the_action_bank_is_not_written_to_the_zip(tmp_path):
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_training_without_the_action_bank_uses_fresh_samples_and_survives_save_load(algo, tmp_path):
-    model = algo("QFPolicy", "Pendulum-v1", seed=0, **fast(policy_kwargs=dict(use_action_bank=False)))
+    model = algo("QFPolicy", "Pendulum-v1", seed=0, **fast(policy_kwargs=dict(use_action_bank=False, bank_size=None)))
     assert model.policy.bank is None
     model.learn(150)
     model.save(tmp_path / "model")

@@ -5,11 +5,12 @@ import json
 from pathlib import Path
 
 import pytest
+import torch as th
 import yaml
 from torch import nn
 
 from benchmarks import policy_quality, sampling_sweep, speed, sweeps
-from sb3_qfunctional.compare import Variant, run_all, run_counts
+from sb3_qfunctional.compare import Run, Variant, run_all, run_counts
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -50,8 +51,6 @@ def test_speed_reports_what_exceeds_the_memory_budget_instead_of_running_it(tmp_
 
 
 def test_peak_memory_counts_new_tensors_and_not_views_of_existing_ones():
-    import torch as th
-
     existing = th.zeros(1000, 100)
     assert speed.peak_memory_mb(lambda: existing[:10]) == 0
     megabyte = speed.peak_memory_mb(lambda: th.ones(2**18) + 1)  # 1 MiB input, 1 MiB result
@@ -69,6 +68,16 @@ def test_policy_quality_smoke(shared_logs, tmp_path):
     assert min(q_functional) > 0.9
     text = report.read_text()
     assert "| qfunctional | 1 |" in text and "3 runs trained by this call" in text
+    # TD3 is judged at its actor's own output, in the [-1, 1] scale its critic was trained in
+    td3 = Run(Variant("td3", "td3"), 0, shared_logs / "Pendulum-v1_300" / "td3_seed0").load_model("Pendulum-v1")
+    obs = th.as_tensor(policy_quality.collect_states(td3, "Pendulum-v1", 8, seed=0))
+    with th.no_grad():
+        direct = td3.critic.q1_forward(obs, td3.actor(obs)).squeeze(-1)
+        chosen = th.as_tensor(td3.policy.scale_action(td3.predict(obs.numpy(), deterministic=True)[0]))
+        th.testing.assert_close(policy_quality.q_paired(td3, obs, chosen), direct)
+        th.testing.assert_close(policy_quality.q_shared(td3, obs, chosen[:3])[:3].diagonal(), direct[:3])
+    with pytest.raises(SystemExit):
+        policy_quality.main(["--smoke", "--chunk", "0"])
     assert (tmp_path / "policy_quality_Pendulum-v1_300.png").stat().st_size > 10_000
 
 

@@ -165,6 +165,8 @@ def test_without_the_bank_candidates_are_fresh_uniform_actions_with_recomputed_f
     assert policy._get_constructor_parameters()["use_action_bank"] is False
     with pytest.raises(ValueError, match="use_action_bank must be True or False"):
         make_policy(use_action_bank="no")
+    with pytest.raises(ValueError, match="no bank to size"):
+        make_policy(use_action_bank=False, bank_size=5000)
 
 
 def test_ensemble_members_are_independent_linear_layers():

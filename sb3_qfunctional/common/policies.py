@@ -65,7 +65,12 @@ def check_policy_kwargs(action_space: spaces.Box, policy_kwargs: dict[str, Any],
         policy_kwargs.get("rank", DEFAULT_RANK),
         policy_kwargs.get("scale_power"),
     )
-    if check_bool("use_action_bank", policy_kwargs.get("use_action_bank", True)):
+    if not check_bool("use_action_bank", policy_kwargs.get("use_action_bank", True)):
+        if policy_kwargs.get("bank_size") is not None:
+            raise ValueError(
+                f"bank_size={policy_kwargs['bank_size']} was given with use_action_bank=False: there is no bank to size"
+            )
+    else:
         resolve_bank_size(
             basis,
             policy_kwargs.get("bank_size"),
@@ -257,7 +262,7 @@ class QFunctionalPolicy(BasePolicy):
     :param activation_fn: activation function (default ``nn.Tanh``, paper Table 2)
     :param n_critics: number of coefficient networks (critics)
     :param n_action_samples: candidates evaluated to pick an action. ``predict(deterministic=True)`` uses a
-        fixed set of this many candidates saved with the policy; otherwise a fresh draw from the bank.
+        fixed set of this many candidates saved with the policy; otherwise a fresh draw (``sample_candidates``).
         Change it with ``set_n_action_samples``.
     :param temperature: Boltzmann temperature of ``predict(deterministic=False)`` (Eq. 7): with ``tau > 0`` one
         candidate is drawn with probability ``softmax(Q / tau)``; 0 picks the best candidate. It is a buffer of the
@@ -267,7 +272,8 @@ class QFunctionalPolicy(BasePolicy):
     :param bank_memory_mb: memory budget of the bank in MiB (a larger explicit ``bank_size`` is an error)
     :param use_action_bank: draw candidates from the precomputed bank (default, as in the paper's experiments);
         ``False`` draws fresh uniform actions and computes their features on every draw (the paper's appendix
-        "Precomputing Basis Representations" compares the two), and allocates no bank
+        "Precomputing Basis Representations" compares the two), and allocates no bank (``bank_memory_mb`` is then
+        unused, and a ``bank_size`` is an error)
     :param share_features_extractor: whether the critics share one features extractor
     :param features_extractor_class: Features extractor to use
     :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
@@ -333,6 +339,8 @@ class QFunctionalPolicy(BasePolicy):
         self.bank_memory_mb = bank_memory_mb
         self.share_features_extractor = share_features_extractor
         self.use_action_bank = check_bool("use_action_bank", use_action_bank)
+        if not self.use_action_bank and bank_size is not None:
+            raise ValueError(f"bank_size={bank_size} was given with use_action_bank=False: there is no bank to size")
         self.bank: ActionBank | None = None
         if self.use_action_bank:
             self.bank = ActionBank(self.basis, resolve_bank_size(self.basis, bank_size, bank_memory_mb, self.n_action_samples))
