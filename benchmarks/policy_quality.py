@@ -25,7 +25,7 @@ import numpy as np
 import torch as th
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
-from sb3_qfunctional.compare import Run, Variant, add_run_arguments, run_all, run_counts, use_smoke_folders
+from sb3_qfunctional.compare import Run, Variant, add_run_arguments, apply_smoke_settings, run_counts, run_from_args
 from sb3_qfunctional.reporting import command_line, machine_description
 
 CSV_COLUMNS = "algo,seed,state,fraction_below"
@@ -117,17 +117,9 @@ def main(argv: list[str] | None = None) -> Path:
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.smoke:
-        use_smoke_folders(args)
-        args.env, args.steps, args.seeds, args.n_states, args.n_random_actions = "Pendulum-v1", 300, 1, 20, 100
-        args.eval_freq, args.eval_episodes, args.params = 100, 1, ["learning_starts:100", "batch_size:32"]
-    if args.eval_freq is None:
-        args.eval_freq = max(args.steps // 10, 1)
-
-    variants = [Variant(algo, algo, tuple(args.params)) for algo in args.algos]
-    runs = run_all(
-        args.env, variants, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
-        jobs=args.jobs, rerun=args.rerun, train=not args.report_only,
-    )  # fmt: skip
+        apply_smoke_settings(args)
+        args.n_states, args.n_random_actions = 20, 100
+    runs = run_from_args(args, [Variant(algo, algo, tuple(args.params)) for algo in args.algos])
     fractions: dict[str, list[np.ndarray]] = {}
     final_returns: dict[str, list[float]] = {}
     finished: list[Run] = [run for run in runs if run.finished]

@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from sb3_qfunctional.compare import Variant, add_run_arguments, run_all, run_counts, use_smoke_folders
+from sb3_qfunctional.compare import Variant, add_run_arguments, apply_smoke_settings, run_counts, run_from_args
 from sb3_qfunctional.reporting import command_line, machine_description
 
 CSV_COLUMNS = "algo,seed,n_action_samples,episode,return,mean_selected_q"
@@ -88,16 +88,9 @@ def main(argv: list[str] | None = None) -> Path:
     if min(args.samples) < 1 or args.sweep_episodes < 1:
         parser.error("--samples and --sweep-episodes must be at least 1")
     if args.smoke:
-        use_smoke_folders(args)
-        args.env, args.steps, args.seeds, args.samples, args.sweep_episodes = "Pendulum-v1", 300, 1, [1, 10], 1
-        args.eval_freq, args.eval_episodes, args.params = 100, 1, ["learning_starts:100", "batch_size:32"]
-    if args.eval_freq is None:
-        args.eval_freq = max(args.steps // 10, 1)
-
-    runs = run_all(
-        args.env, [Variant(args.algo, args.algo, tuple(args.params))], args.seeds, args.steps, args.eval_freq,
-        args.eval_episodes, args.log_folder, jobs=args.jobs, rerun=args.rerun, train=not args.report_only,
-    )  # fmt: skip
+        apply_smoke_settings(args)
+        args.samples, args.sweep_episodes = [1, 10], 1
+    runs = run_from_args(args, [Variant(args.algo, args.algo, tuple(args.params))])
     table: dict[int, tuple[list[float], list[float]]] = {n: ([], []) for n in args.samples}
     name = f"sampling_sweep_{args.env}_{args.steps}"
     args.output_dir.mkdir(parents=True, exist_ok=True)

@@ -19,14 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from sb3_qfunctional.compare import (
-    use_smoke_folders,
+    apply_smoke_settings,
     RESULTS_HEADER,
     Run,
     Variant,
     add_run_arguments,
     draw_curves,
     iqm_with_ci,
-    run_all,
+    run_from_args,
     run_counts,
     settings_line,
     summarise,
@@ -70,21 +70,13 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
     if args.smoke:
-        use_smoke_folders(args)
-        args.steps, args.seeds, args.eval_freq, args.eval_episodes = 300, 1, 100, 1
-        args.params = ["learning_starts:100", "batch_size:32"]
-    if args.eval_freq is None:
-        args.eval_freq = max(args.steps // 10, 1)
-
+        apply_smoke_settings(args)
     sweeps = sweep_variants(args.sweeps, args.params)
     unique = list({v.label: v for variants in sweeps.values() for v in variants}.values())
     if args.only is not None and set(args.only) - {v.label for v in unique}:
         unknown = sorted(set(args.only) - {v.label for v in unique})
         parser.error(f"--only: unknown variants {unknown}; choose from {[v.label for v in unique]}")
-    runs = run_all(
-        args.env, unique, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
-        jobs=args.jobs, rerun=args.rerun, train=not args.report_only, only=args.only,
-    )  # fmt: skip
+    runs = run_from_args(args, unique, only=args.only)
     summary = summarise(runs, args.env, args.steps)
     iqm = iqm_with_ci(summary.final_returns, args.bootstrap_reps) if summary.final_returns else {}
     name = f"sweeps_{args.env}_{args.steps}"

@@ -398,14 +398,29 @@ def add_run_arguments(parser: argparse.ArgumentParser, seeds: int, steps: int, e
     parser.add_argument("--report-only", action="store_true", help="train nothing; report the runs finished so far")
 
 
-def use_smoke_folders(args: argparse.Namespace) -> None:
-    """For a ``--smoke`` run: a temporary log folder and output folder unless given, so no toy result lands in the
-    committed results or mixes with real runs."""
+def apply_smoke_settings(args: argparse.Namespace) -> None:
+    """
+    For a benchmark script's ``--smoke`` run: a toy budget on Pendulum-v1 (300 steps, one seed, 100 warm-up steps),
+    and a temporary log folder and output folder unless given, so no toy result lands in the committed results or
+    mixes with real runs.
+    """
+    args.env, args.steps, args.seeds, args.eval_freq, args.eval_episodes = "Pendulum-v1", 300, 1, 100, 1
+    args.params = ["learning_starts:100", "batch_size:32"]
     if args.log_folder == DEFAULT_LOG_FOLDER or args.output_dir == DEFAULT_OUTPUT_DIR:
         folder = Path(tempfile.mkdtemp(prefix="smoke-"))
         args.log_folder = folder / "logs" if args.log_folder == DEFAULT_LOG_FOLDER else args.log_folder
         args.output_dir = folder if args.output_dir == DEFAULT_OUTPUT_DIR else args.output_dir
         print(f"smoke run: writing to {args.output_dir}, training in {args.log_folder}")
+
+
+def run_from_args(args: argparse.Namespace, variants: Sequence[Variant], only: Collection[str] | None = None) -> list[Run]:
+    """``run_all`` with the options of ``add_run_arguments`` (``--eval-freq`` defaults to a tenth of the steps)."""
+    if args.eval_freq is None:
+        args.eval_freq = max(args.steps // 10, 1)
+    return run_all(
+        args.env, variants, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
+        jobs=args.jobs, rerun=args.rerun, train=not args.report_only, only=only,
+    )  # fmt: skip
 
 
 def settings_line(args: argparse.Namespace) -> str:
@@ -433,14 +448,7 @@ def main(argv: list[str] | None = None) -> Path:
     add_run_arguments(parser, seeds=3, steps=20_000, env="Pendulum-v1")
     parser.add_argument("--algos", nargs="+", default=["qfunctional_td3", "td3", "sac", "ddpg"])
     args = parser.parse_args(argv)
-    if args.eval_freq is None:
-        args.eval_freq = max(args.steps // 10, 1)
-
-    variants = [Variant(algo, algo, tuple(args.params)) for algo in args.algos]
-    runs = run_all(
-        args.env, variants, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
-        jobs=args.jobs, rerun=args.rerun, train=not args.report_only,
-    )  # fmt: skip
+    runs = run_from_args(args, [Variant(algo, algo, tuple(args.params)) for algo in args.algos])
     name = f"compare_{args.env}_{args.steps}"
     table, _ = write_results(runs, args.env, args.steps, name, args.output_dir, args.bootstrap_reps)
     lines = [
