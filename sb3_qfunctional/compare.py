@@ -10,8 +10,10 @@ standard error), final returns (mean ± std, and the IQM with a 95 % bootstrap c
 and environment steps per second (per second of wall clock and per second of the process's CPU time).
 
 Runs are resumable: each one trains in ``<log-folder>/<env>_<steps>/<algo>_seed<seed>`` and, when it finishes, leaves a
-``run.json`` there with its command and timings. A later call with the same command reuses a finished run instead of
-training it again (``--rerun`` retrains), so a long comparison can be spread over several sessions, and
+``run.json`` there with its command, timings, and the hash of its YAML file and the package version. A later call
+with the same settings reuses a finished run instead of training it again (``--rerun`` retrains; a finished run of
+other settings in the folder is an error, never silently deleted), so a long comparison can be spread over several
+sessions; a lock file beside each run folder keeps two calls on one log folder from training the same run, and
 ``--report-only`` writes the report from the runs that have finished so far, listing the ones that have not.
 ``touch <log-folder>/<env>_<steps>/STOP`` lets the running runs finish but starts no new ones.
 """
