@@ -3,8 +3,9 @@ Paper Figure 6: a trained Q-functional evaluated with different numbers of sampl
 
 The agents are trained once with the package's YAML settings (1000 samples to act and to bootstrap); each is then
 evaluated with ``n_action_samples`` in {1, 10, 100, 1000, 10000} (a fresh fixed candidate set for each setting):
-the mean return of the deterministic policy, and the mean Q-value of the selected actions (mean of the critics, as
-the policy acts on it).
+the mean return of the deterministic policy, the mean Q-value of the selected actions along its own episodes (mean of
+the critics, as the policy acts on it), and the mean Q-value of the actions it selects on one fixed set of states
+(visited by the agent with its trained setting), which compares the settings on the same states.
 
     python -m benchmarks.sampling_sweep
 
@@ -22,10 +23,11 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from benchmarks.policy_quality import collect_states
 from sb3_qfunctional.compare import Variant, add_run_arguments, apply_smoke_settings, run_counts, run_from_args
 from sb3_qfunctional.reporting import command_line, machine_description
 
-CSV_COLUMNS = "algo,seed,n_action_samples,episode,return,mean_selected_q"
+CSV_COLUMNS = "algo,seed,n_action_samples,episode,return,mean_selected_q,fixed_states_mean_q"
 SAMPLES = (1, 10, 100, 1000, 10_000)
 
 
@@ -53,15 +55,26 @@ def evaluate(model: Any, env_id: str, n_episodes: int, seed: int) -> tuple[list[
     return returns, mean_q
 
 
-def plot(table: dict[int, tuple[list[float], list[float]]], title: str, path: Path) -> None:
+def fixed_states_q(model: Any, states: np.ndarray) -> float:
+    """Mean Q (mean of the critics) of the actions the deterministic policy selects on ``states``."""
+    policy = model.policy
+    actions, _ = model.predict(states, deterministic=True)
+    with th.no_grad():
+        obs = th.as_tensor(states, device=policy.device)
+        scaled = th.as_tensor(policy.scale_action(actions), dtype=th.float32, device=policy.device)
+        return float(policy.evaluate_paired(policy.q_net(obs).mean(dim=0), policy.basis(scaled)).mean())
+
+
+def plot(table: dict[int, tuple[list[float], ...]], title: str, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     samples = sorted(table)
-    figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4))
-    for axis, index, label in ((left, 0, "mean return"), (right, 1, "mean Q of the selected actions")):
+    figure, axes = plt.subplots(1, 3, figsize=(15, 4))
+    labels = ("mean return", "mean selected Q, own episodes", "mean selected Q, fixed states")
+    for index, (axis, label) in enumerate(zip(axes, labels, strict=True)):
         per_agent = np.array([table[n][index] for n in samples])  # [n_settings, n_agents]
         mean = per_agent.mean(axis=1)
         stderr = per_agent.std(axis=1, ddof=1) / np.sqrt(per_agent.shape[1]) if per_agent.shape[1] > 1 else 0 * mean
@@ -83,15 +96,16 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--algo", default="qfunctional_td3", choices=["qfunctional_td3", "qfunctional"])
     parser.add_argument("--samples", nargs="+", type=int, default=list(SAMPLES))
     parser.add_argument("--sweep-episodes", type=int, default=10, help="evaluation episodes per setting and agent")
+    parser.add_argument("--fixed-states", type=int, default=1000, help="states of the fixed-state Q comparison")
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
-    if min(args.samples) < 1 or args.sweep_episodes < 1:
-        parser.error("--samples and --sweep-episodes must be at least 1")
+    if min(args.samples) < 1 or args.sweep_episodes < 1 or args.fixed_states < 1:
+        parser.error("--samples, --sweep-episodes and --fixed-states must be at least 1")
     if args.smoke:
         apply_smoke_settings(args)
-        args.samples, args.sweep_episodes = [1, 10], 1
+        args.samples, args.sweep_episodes, args.fixed_states = [1, 10], 1, 50
     runs = run_from_args(args, [Variant(args.algo, args.algo, tuple(args.params))])
-    table: dict[int, tuple[list[float], list[float]]] = {n: ([], []) for n in args.samples}
+    table: dict[int, tuple[list[float], ...]] = {n: ([], [], []) for n in args.samples}
     name = f"sampling_sweep_{args.env}_{args.steps}"
     args.output_dir.mkdir(parents=True, exist_ok=True)
     finished = [run for run in runs if run.finished]
@@ -99,17 +113,21 @@ def main(argv: list[str] | None = None) -> Path:
         csv_file.write(CSV_COLUMNS + "\n")
         for run in finished:
             model = run.load_model(args.env, device="cpu")
+            states = collect_states(model, args.env, args.fixed_states, seed=3000 + run.seed)  # its trained setting
             for n in args.samples:
                 th.manual_seed(run.seed)  # the fixed candidate set of each setting
                 model.n_action_samples = n
                 returns, mean_q = evaluate(model, args.env, args.sweep_episodes, seed=2000 + 100 * run.seed)
                 table[n][0].append(float(np.mean(returns)))
                 table[n][1].append(float(np.mean(mean_q)))
+                fixed_q = fixed_states_q(model, states)
+                table[n][2].append(fixed_q)
                 csv_file.writelines(
-                    f"{args.algo},{run.seed},{n},{episode},{r},{q}\n"
+                    f"{args.algo},{run.seed},{n},{episode},{r},{q},{fixed_q}\n"
                     for episode, (r, q) in enumerate(zip(returns, mean_q, strict=True))
                 )
-                print(f"seed {run.seed}, {n} samples: return {np.mean(returns):.1f}, Q {np.mean(mean_q):.2f}", flush=True)
+                print(f"seed {run.seed}, {n} samples: return {np.mean(returns):.1f}, Q {np.mean(mean_q):.2f}, "
+                      f"fixed-state Q {fixed_q:.2f}", flush=True)  # fmt: skip
 
     lines = [
         f"# Samples at act time: {args.algo} on {args.env} after {args.steps} steps (paper Figure 6)",
@@ -121,16 +139,21 @@ def main(argv: list[str] | None = None) -> Path:
         f"{len(finished)} agents trained with this package's YAML settings"
         + (f" (with `-params {' '.join(args.params)}`)" if args.params else "")
         + f"; each evaluated for {args.sweep_episodes} deterministic episodes per setting (the environment's own "
-        "rewards, no clipping). Q is in the units the agent was trained on (the YAML clips rewards to +-20).",
+        "rewards, no clipping). Q is in the units the agent was trained on (the YAML clips rewards to +-20). 'Own "
+        "episodes' averages over the states each setting visits, which differ between settings; 'fixed states' "
+        f"scores every setting on the same {args.fixed_states} states per agent, visited with its trained setting.",
         "",
-        "| n_action_samples | mean return ± std over agents | mean selected Q ± std over agents |",
-        "|---|---|---|",
+        "| n_action_samples | mean return ± std over agents | mean selected Q, own episodes | mean selected Q, fixed states |",
+        "|---|---|---|---|",
     ]
     if finished:
         for n in args.samples:
-            returns, q_values = np.array(table[n][0]), np.array(table[n][1])
-            spread = (returns.std(ddof=1), q_values.std(ddof=1)) if len(returns) > 1 else (0.0, 0.0)
-            lines.append(f"| {n} | {returns.mean():.1f} ± {spread[0]:.1f} | {q_values.mean():.2f} ± {spread[1]:.2f} |")
+            cells = []
+            for index, digits in ((0, 1), (1, 2), (2, 2)):
+                values = np.array(table[n][index])
+                spread = values.std(ddof=1) if len(values) > 1 else 0.0
+                cells.append(f"{values.mean():.{digits}f} ± {spread:.{digits}f}")
+            lines.append(f"| {n} | {' | '.join(cells)} |")
         plot(table, f"{args.algo} on {args.env}", args.output_dir / f"{name}.png")
         lines += ["", f"![samples sweep]({name}.png)"]
     missing = [f"seed {run.seed}" for run in runs if not run.finished]

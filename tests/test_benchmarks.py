@@ -92,6 +92,7 @@ def test_sampling_sweep_smoke_reuses_the_trained_agent(shared_logs, tmp_path):
     assert list(rows[0]) == sampling_sweep.CSV_COLUMNS.split(",")
     assert [row["n_action_samples"] for row in rows] == ["1", "10"]
     assert all(-2000 < float(row["return"]) <= 0 for row in rows)  # Pendulum's own (unclipped) returns
+    assert all(row["fixed_states_mean_q"] not in ("", "nan") for row in rows)
     text = report.read_text()
     assert "0 runs trained by this call, 1 reused" in text
     assert "| 1 |" in text and "| 10 |" in text
