@@ -21,7 +21,6 @@ import numpy as np
 from sb3_qfunctional.compare import (
     apply_smoke_settings,
     RESULTS_HEADER,
-    Run,
     Variant,
     add_run_arguments,
     draw_curves,
@@ -30,6 +29,7 @@ from sb3_qfunctional.compare import (
     run_counts,
     settings_line,
     summarise,
+    unfinished_lines,
 )
 from sb3_qfunctional.reporting import command_line, machine_description
 
@@ -116,10 +116,7 @@ def main(argv: list[str] | None = None) -> Path:
                 f"| {v.label} | {len(values)} | {values.mean():.1f} ± {spread:.1f} | {point:.1f} [{low:.1f}, {high:.1f}] "
                 f"| {summary.wall_speed[v.label]:.0f} | {summary.cpu_speed[v.label]:.0f} |"
             )
-    failed: list[Run] = [run for run in runs if run.returncode not in (None, 0)]
-    for run in failed:
-        lines += ["", f"Run {run.variant.label} seed {run.seed} did not finish (exit {run.returncode}):", "", "```"]
-        lines += [run.stderr_tail, "```"]
+    lines += unfinished_lines(runs)
     if summary.curves:
         plot(sweeps, summary.curves, args.env, args.output_dir / f"{name}.png")
         lines += ["", f"![sweeps]({name}.png)"]

@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -372,16 +373,27 @@ def write_results(
             f"| {label} | {len(values)} | {values.mean():.1f} ± {spread:.1f} | {point:.1f} [{low:.1f}, {high:.1f}] "
             f"| {summary.wall_speed[label]:.0f} | {summary.cpu_speed[label]:.0f} |"
         )
-    not_run = [f"{run.variant.label} seed {run.seed}" for run in runs if run.returncode is None]
-    if not_run:
-        lines += ["", f"Not run yet: {', '.join(not_run)}."]
-    for run in runs:
-        if run.returncode not in (None, 0):
-            lines += ["", f"Run {run.variant.label} seed {run.seed} did not finish (exit {run.returncode}):", "", "```"]
-            lines += [run.stderr_tail, "```"]
+    lines += unfinished_lines(runs)
     if summary.curves:
         lines += ["", f"![learning curves]({name}.png)"]
     return lines, summary
+
+
+def unfinished_lines(runs: Sequence[Run]) -> list[str]:
+    """Report lines for the runs not run yet, those stopped by a signal, and those that failed (with their stderr)."""
+    lines = []
+    not_run = [f"{run.variant.label} seed {run.seed}" for run in runs if run.returncode is None]
+    if not_run:
+        lines += ["", f"Not run yet: {', '.join(not_run)}."]
+    stopped = [(run, run.returncode) for run in runs if run.returncode is not None and run.returncode < 0]
+    if stopped:
+        names = ", ".join(f"{run.variant.label} seed {run.seed} ({signal.Signals(-code).name})" for run, code in stopped)
+        lines += ["", f"Stopped by a signal before finishing (trained again by the next call): {names}."]
+    for run in runs:
+        if run.returncode is not None and run.returncode > 0:
+            lines += ["", f"Run {run.variant.label} seed {run.seed} failed (exit {run.returncode}):", "", "```"]
+            lines += [run.stderr_tail.strip() or "(no stderr)", "```"]
+    return lines
 
 
 def add_run_arguments(parser: argparse.ArgumentParser, seeds: int, steps: int, env: str) -> None:

@@ -10,7 +10,7 @@ import yaml
 from torch import nn
 
 from benchmarks import policy_quality, sampling_sweep, speed, sweeps
-from sb3_qfunctional.compare import Run, Variant, run_all, run_counts
+from sb3_qfunctional.compare import Run, Variant, run_all, run_counts, unfinished_lines
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -152,6 +152,8 @@ def test_a_failed_run_is_reported_with_its_error_and_retrained(tmp_path):
     assert failed.returncode not in (None, 0) and failed.stderr_tail
     reported = run_all(variants=[broken], train=False, **arguments)[0]  # a later --report-only call still shows it
     assert reported.returncode == failed.returncode and reported.stderr_tail == failed.stderr_tail
+    text = "\n".join(unfinished_lines([reported]))
+    assert f"Run td3 seed 0 failed (exit {failed.returncode})" in text and "rank" in text  # the error itself
 
 
 def test_a_run_locked_by_a_live_process_is_left_to_it(tmp_path):

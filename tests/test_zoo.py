@@ -191,7 +191,7 @@ def test_compare_tool_writes_curves_table_and_speeds(tmp_path):
         in text
     )
     assert text.count("\n| qfunctional |") == 1 and text.count("\n| td3 |") == 1
-    assert "did not finish" not in text
+    assert "failed (exit" not in text and "Stopped by a signal" not in text and "Not run yet" not in text
     assert (tmp_path / "out" / "compare_Pendulum-v1_300.png").stat().st_size > 10_000
     rows = (tmp_path / "out" / "compare_Pendulum-v1_300.csv").read_text().splitlines()
     assert rows[0] == "variant,seed,timesteps,mean_return" and len(rows) == 1 + 2 * 2 * 3  # 2 algos x 2 seeds x 3 evaluations
