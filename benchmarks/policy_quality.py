@@ -94,7 +94,7 @@ def plot(fractions: dict[str, list[np.ndarray]], title: str, path: Path) -> None
         axis.plot(np.linspace(0, 1, len(pooled)), pooled, label=f"{algo} ({len(per_seed)} agents)")
     axis.axhline(0.5, color="gray", linestyle=":", linewidth=1)
     axis.set_xlabel("states, sorted (quantile)")
-    axis.set_ylabel("fraction of random actions with lower Q than the selected one")
+    axis.set_ylabel("random actions with lower Q (fraction)")
     axis.set_title(title)
     axis.set_ylim(-0.02, 1.02)
     axis.legend()
