@@ -168,16 +168,21 @@ def train_command(
     return command
 
 
-def run_one(run: Run) -> Run:
+def run_one(run: Run, recheck: bool = True) -> Run:
     """
     Train one run in a fresh folder (one torch thread) and record its wall-clock and CPU time in ``run.json``.
     A lock file beside the folder keeps a second process (another call on the same log folder) from training the
-    same run at the same time: that process skips it.
+    same run at the same time: that process skips it. With ``recheck``, a run that another process finished in the
+    meantime is taken from its record instead of trained again.
     """
     lock = run.folder.with_name(run.folder.name + ".lock")
     if not _acquire(lock):
         return run
     try:
+        if recheck:
+            run.load_record()  # another process may have finished it since this call looked
+            if run.finished:
+                return run
         return _train(run)
     finally:
         lock.unlink(missing_ok=True)
@@ -270,7 +275,7 @@ def run_all(
         print(f"{stop_file} exists: no new runs start (delete it to train)", file=sys.stderr)
 
     def start(run: Run) -> Run:
-        return run if stop_file.exists() else run_one(run)
+        return run if stop_file.exists() else run_one(run, recheck=not rerun)
 
     if train and pending:
         with ThreadPoolExecutor(max_workers=jobs) as pool:

@@ -10,7 +10,7 @@ import yaml
 from torch import nn
 
 from benchmarks import policy_quality, sampling_sweep, speed, sweeps
-from sb3_qfunctional.compare import Run, Variant, run_all, run_counts, unfinished_lines
+from sb3_qfunctional.compare import Run, Variant, run_all, run_counts, run_one, unfinished_lines
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -129,6 +129,10 @@ def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
     assert record["returncode"] == 0 and record["command"] == first.command and "yaml_sha256" in record["settings"]
     again = run_all(variants=[variant], **arguments)[0]
     assert again.reused and again.wall_seconds == first.wall_seconds
+    # a process that listed the run as pending before another one finished it: takes the record, trains nothing
+    late = Run(variant, 0, first.folder, command=first.command)
+    modified = (first.folder / "run.json").stat().st_mtime_ns
+    assert run_one(late).reused and (first.folder / "run.json").stat().st_mtime_ns == modified
     monkeypatch.chdir(tmp_path)  # the same folder spelled relative to the working directory: still reused
     assert run_all(variants=[variant], **{**arguments, "log_folder": Path(".")})[0].reused
     changed = Variant("td3", "td3", ("learning_starts:100", "batch_size:16"))  # other settings in a finished run's folder
