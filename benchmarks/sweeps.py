@@ -26,6 +26,7 @@ from sb3_qfunctional.compare import (
     draw_curves,
     iqm_with_ci,
     run_from_args,
+    results_row,
     run_counts,
     settings_line,
     summarise,
@@ -105,17 +106,7 @@ def main(argv: list[str] | None = None) -> Path:
     }
     for sweep, variants in sweeps.items():
         lines += ["", f"## {titles[sweep]}", "", RESULTS_HEADER, "|---|---|---|---|---|---|"]
-        for v in variants:
-            if v.label not in summary.final_returns:
-                lines.append(f"| {v.label} | 0 | not run yet | | | |")
-                continue
-            values = summary.final_returns[v.label]
-            point, low, high = iqm[v.label]
-            spread = values.std(ddof=1) if len(values) > 1 else 0.0
-            lines.append(
-                f"| {v.label} | {len(values)} | {values.mean():.1f} ± {spread:.1f} | {point:.1f} [{low:.1f}, {high:.1f}] "
-                f"| {summary.wall_speed[v.label]:.0f} | {summary.cpu_speed[v.label]:.0f} |"
-            )
+        lines += [results_row(v.label, summary, iqm) for v in variants]
     lines += unfinished_lines(runs)
     if summary.curves:
         plot(sweeps, summary.curves, args.env, args.output_dir / f"{name}.png")

@@ -371,17 +371,24 @@ def write_results(
                 csv_file.writelines(f"{label},{seed},{t},{r}\n" for t, r in zip(timesteps, row, strict=True))
     iqm = iqm_with_ci(summary.final_returns, bootstrap_reps) if summary.final_returns else {}
     lines = [RESULTS_HEADER, "|---|---|---|---|---|---|"]
-    for label, values in summary.final_returns.items():
-        point, low, high = iqm[label]
-        spread = values.std(ddof=1) if len(values) > 1 else 0.0
-        lines.append(
-            f"| {label} | {len(values)} | {values.mean():.1f} ± {spread:.1f} | {point:.1f} [{low:.1f}, {high:.1f}] "
-            f"| {summary.wall_speed[label]:.0f} | {summary.cpu_speed[label]:.0f} |"
-        )
+    lines += [results_row(label, summary, iqm) for label in summary.final_returns]
     lines += unfinished_lines(runs)
     if summary.curves:
         lines += ["", f"![learning curves]({name}.png)"]
     return lines, summary
+
+
+def results_row(label: str, summary: Summary, iqm: dict[str, tuple[float, float, float]]) -> str:
+    """One row of the ``RESULTS_HEADER`` table (``not run yet`` when the label has no finished run)."""
+    if label not in summary.final_returns:
+        return f"| {label} | 0 | not run yet | | | |"
+    values = summary.final_returns[label]
+    point, low, high = iqm[label]
+    spread = values.std(ddof=1) if len(values) > 1 else 0.0
+    return (
+        f"| {label} | {len(values)} | {values.mean():.1f} ± {spread:.1f} | {point:.1f} [{low:.1f}, {high:.1f}] "
+        f"| {summary.wall_speed[label]:.0f} | {summary.cpu_speed[label]:.0f} |"
+    )
 
 
 def unfinished_lines(runs: Sequence[Run]) -> list[str]:
