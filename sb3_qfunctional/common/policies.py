@@ -65,20 +65,26 @@ def check_policy_kwargs(action_space: spaces.Box, policy_kwargs: dict[str, Any],
         policy_kwargs.get("rank", DEFAULT_RANK),
         policy_kwargs.get("scale_power"),
     )
-    if not check_bool("use_action_bank", policy_kwargs.get("use_action_bank", True)):
-        if policy_kwargs.get("bank_size") is not None:
-            raise ValueError(
-                f"bank_size={policy_kwargs['bank_size']} was given with use_action_bank=False: there is no bank to size"
-            )
-    else:
-        resolve_bank_size(
-            basis,
-            policy_kwargs.get("bank_size"),
-            policy_kwargs.get("bank_memory_mb", DEFAULT_BANK_MEMORY_MB),
-            min_bank_size,
-        )
+    bank_size_for(
+        basis,
+        policy_kwargs.get("use_action_bank", True),
+        policy_kwargs.get("bank_size"),
+        policy_kwargs.get("bank_memory_mb", DEFAULT_BANK_MEMORY_MB),
+        min_bank_size,
+    )
     check_positive_int("n_critics", policy_kwargs.get("n_critics", 1))
     check_network(policy_kwargs.get("net_arch"), policy_kwargs.get("activation_fn", nn.Tanh))
+
+
+def bank_size_for(
+    basis: ActionBasis, use_action_bank: Any, bank_size: int | None, bank_memory_mb: float, min_size: int
+) -> int | None:
+    """The number of actions in the bank (``resolve_bank_size``), or ``None`` with ``use_action_bank=False``."""
+    if not check_bool("use_action_bank", use_action_bank):
+        if bank_size is not None:
+            raise ValueError(f"bank_size={bank_size} was given with use_action_bank=False: there is no bank to size")
+        return None
+    return resolve_bank_size(basis, bank_size, bank_memory_mb, min_size)
 
 
 def check_network(net_arch: Any, activation_fn: Any) -> list[int]:
@@ -338,12 +344,9 @@ class QFunctionalPolicy(BasePolicy):
         self.bank_size = bank_size
         self.bank_memory_mb = bank_memory_mb
         self.share_features_extractor = share_features_extractor
-        self.use_action_bank = check_bool("use_action_bank", use_action_bank)
-        if not self.use_action_bank and bank_size is not None:
-            raise ValueError(f"bank_size={bank_size} was given with use_action_bank=False: there is no bank to size")
-        self.bank: ActionBank | None = None
-        if self.use_action_bank:
-            self.bank = ActionBank(self.basis, resolve_bank_size(self.basis, bank_size, bank_memory_mb, self.n_action_samples))
+        size = bank_size_for(self.basis, use_action_bank, bank_size, bank_memory_mb, self.n_action_samples)
+        self.use_action_bank = size is not None
+        self.bank = None if size is None else ActionBank(self.basis, size)
 
         # The fixed candidates of predict(deterministic=True) are saved with the policy; their features are
         # derived, so they are recomputed after loading instead of saved.
