@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from benchmarks.policy_quality import collect_states
+from benchmarks.policy_quality import collect_states, q_paired
 from sb3_qfunctional.compare import Variant, add_run_arguments, apply_smoke_settings, run_counts, run_from_args
 from sb3_qfunctional.reporting import command_line, machine_description
 
@@ -31,38 +31,32 @@ CSV_COLUMNS = "algo,seed,n_action_samples,episode,return,mean_selected_q,fixed_s
 SAMPLES = (1, 10, 100, 1000, 10_000)
 
 
+def act_and_q(model: Any, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The deterministic policy's actions on ``states`` (env scale) and their Q (mean of the critics), ``[n]``."""
+    actions, _ = model.predict(states, deterministic=True)
+    with th.no_grad():
+        obs = th.as_tensor(states, device=model.device)
+        scaled = th.as_tensor(model.policy.scale_action(actions), dtype=th.float32, device=model.device)
+        return actions, q_paired(model, obs, scaled).cpu().numpy()
+
+
 def evaluate(model: Any, env_id: str, n_episodes: int, seed: int) -> tuple[list[float], list[float]]:
     """Returns of ``n_episodes`` deterministic episodes and, per episode, the mean Q of the selected actions."""
-    policy = model.policy
     env = gym.make(env_id)
     returns, mean_q = [], []
     for episode in range(n_episodes):
         obs, _ = env.reset(seed=seed + episode)
         done, total, q_values = False, 0.0, []
         while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            with th.no_grad():
-                obs_tensor, _ = policy.obs_to_tensor(obs)
-                scaled = th.as_tensor(policy.scale_action(action), dtype=th.float32, device=policy.device).reshape(1, -1)
-                coefficients = policy.q_net(obs_tensor).mean(dim=0)  # [1, F]: mean of the critics
-                q_values.append(float(policy.evaluate_paired(coefficients, policy.basis(scaled))[0]))
-            obs, reward, terminated, truncated, _ = env.step(action)
+            action, q_value = act_and_q(model, obs[None].astype(np.float32))
+            q_values.append(float(q_value[0]))
+            obs, reward, terminated, truncated, _ = env.step(action[0])
             total += float(reward)
             done = terminated or truncated
         returns.append(total)
         mean_q.append(float(np.mean(q_values)))
     env.close()
     return returns, mean_q
-
-
-def fixed_states_q(model: Any, states: np.ndarray) -> float:
-    """Mean Q (mean of the critics) of the actions the deterministic policy selects on ``states``."""
-    policy = model.policy
-    actions, _ = model.predict(states, deterministic=True)
-    with th.no_grad():
-        obs = th.as_tensor(states, device=policy.device)
-        scaled = th.as_tensor(policy.scale_action(actions), dtype=th.float32, device=policy.device)
-        return float(policy.evaluate_paired(policy.q_net(obs).mean(dim=0), policy.basis(scaled)).mean())
 
 
 def plot(table: dict[int, tuple[list[float], ...]], title: str, path: Path) -> None:
@@ -120,7 +114,7 @@ def main(argv: list[str] | None = None) -> Path:
                 returns, mean_q = evaluate(model, args.env, args.sweep_episodes, seed=2000 + 100 * run.seed)
                 table[n][0].append(float(np.mean(returns)))
                 table[n][1].append(float(np.mean(mean_q)))
-                fixed_q = fixed_states_q(model, states)
+                fixed_q = float(act_and_q(model, states)[1].mean())
                 table[n][2].append(fixed_q)
                 csv_file.writelines(
                     f"{args.algo},{run.seed},{n},{episode},{r},{q},{fixed_q}\n"
