@@ -26,7 +26,7 @@ import torch as th
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
 from sb3_qfunctional.compare import Run, Variant, add_run_arguments, apply_smoke_settings, run_counts, run_from_args
-from sb3_qfunctional.reporting import command_line, machine_description
+from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
 
 CSV_COLUMNS = "algo,seed,state,fraction_below"
 
@@ -98,9 +98,7 @@ def plot(fractions: dict[str, list[np.ndarray]], title: str, path: Path) -> None
     axis.set_title(title)
     axis.set_ylim(-0.02, 1.02)
     axis.legend()
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+    save_figure(figure, path)
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -167,9 +165,7 @@ def main(argv: list[str] | None = None) -> Path:
         plot(fractions, f"{args.env}, {args.steps} steps: selected action vs random actions", args.output_dir / f"{name}.png")
         lines += ["", f"![policy quality]({name}.png)"]
     report = args.output_dir / f"{name}.md"
-    report.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return report
+    return write_report(report, lines)
 
 
 if __name__ == "__main__":

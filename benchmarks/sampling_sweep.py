@@ -25,7 +25,7 @@ import torch as th
 
 from benchmarks.policy_quality import collect_states, q_paired
 from sb3_qfunctional.compare import Variant, add_run_arguments, apply_smoke_settings, run_counts, run_from_args
-from sb3_qfunctional.reporting import command_line, machine_description
+from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
 
 CSV_COLUMNS = "algo,seed,n_action_samples,episode,return,mean_selected_q,fixed_states_mean_q"
 SAMPLES = (1, 10, 100, 1000, 10_000)
@@ -78,9 +78,7 @@ def plot(table: dict[int, tuple[list[float], ...]], title: str, path: Path) -> N
         axis.set_ylabel(label)
         axis.grid(True, alpha=0.3)
     figure.suptitle(f"{title} (mean over agents, bars = one standard error)")
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+    save_figure(figure, path)
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -154,9 +152,7 @@ def main(argv: list[str] | None = None) -> Path:
     if missing:
         lines += ["", f"Not measured (training not finished): {', '.join(missing)}."]
     report = args.output_dir / f"{name}.md"
-    report.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return report
+    return write_report(report, lines)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_leaves
 
 from sb3_qfunctional.common.policies import QFunctionalPolicy
-from sb3_qfunctional.reporting import command_line, machine_description
+from sb3_qfunctional.reporting import command_line, machine_description, save_figure
 
 # (observation dim, action dim) of the tasks the paper's Figure 3 uses
 DIMENSIONS = {"Hopper-v5": (11, 3), "Humanoid-v5": (348, 17)}
@@ -299,9 +299,7 @@ def plot(rows: list[dict[str, Any]], tasks: list[str], main_rank: int, path: Pat
             axis.set_title(f"{task} dimensions: {title}")
             axis.grid(True, which="both", alpha=0.3)
         full.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    save_figure(figure, path, dpi=110)
 
 
 RUN_SETTINGS = ("batch_size", "device", "threads", "rounds", "min_rounds", "max_seconds", "memory_budget_gb", "bank_memory_mb")

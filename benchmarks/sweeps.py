@@ -32,7 +32,7 @@ from sb3_qfunctional.compare import (
     summarise,
     unfinished_lines,
 )
-from sb3_qfunctional.reporting import command_line, machine_description
+from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
 
 ALGO = "qfunctional_td3"
 SWEEPS = ("rank", "basis", "bank")
@@ -112,9 +112,7 @@ def main(argv: list[str] | None = None) -> Path:
         plot(sweeps, summary.curves, args.env, args.output_dir / f"{name}.png")
         lines += ["", f"![sweeps]({name}.png)"]
     report = args.output_dir / f"{name}.md"
-    report.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return report
+    return write_report(report, lines)
 
 
 def plot(sweeps: dict[str, list[Variant]], curves: dict[str, tuple[np.ndarray, np.ndarray]], env_id: str, path: Path) -> None:
@@ -127,9 +125,7 @@ def plot(sweeps: dict[str, list[Variant]], curves: dict[str, tuple[np.ndarray, n
     for axis, (sweep, variants) in zip(axes[0], sweeps.items(), strict=True):
         draw_curves(axis, {v.label: curves[v.label] for v in variants if v.label in curves})
         axis.set_title(f"{env_id}: {sweep} sweep")
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    save_figure(figure, path, dpi=110)
 
 
 if __name__ == "__main__":

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_qfunctional.reporting import command_line, machine_description
+from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
 
 DEFAULT_LOG_FOLDER = Path("logs/compare")
 DEFAULT_OUTPUT_DIR = Path("benchmarks/results")
@@ -342,9 +342,7 @@ def plot_curves(curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str, pa
     figure, axis = plt.subplots(figsize=(7, 4.5))
     draw_curves(axis, curves)
     axis.set_title(f"{title}: mean over seeds, band = one standard error")
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+    save_figure(figure, path)
 
 
 RESULTS_HEADER = (
@@ -490,9 +488,7 @@ def main(argv: list[str] | None = None) -> Path:
         *table,
     ]
     report = args.output_dir / f"{name}.md"
-    report.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return report
+    return write_report(report, lines)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,8 @@ import os
 import platform
 import shlex
 import sys
+from pathlib import Path
+from typing import Any
 
 
 def command_line(module: str, argv: list[str] | None = None) -> str:
@@ -38,3 +40,19 @@ def machine_description() -> str:
         f"stable-baselines3 {stable_baselines3.__version__}, gymnasium {gymnasium.__version__}; "
         f"run on {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}"
     )
+
+
+def write_report(path: Path, lines: list[str]) -> Path:
+    """Write a markdown report (one line each) and print it; returns ``path``."""
+    path.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return path
+
+
+def save_figure(figure: Any, path: Path, dpi: int = 120) -> None:
+    """Lay out, save and close a matplotlib figure (closed, so many plots in one process do not pile up)."""
+    import matplotlib.pyplot as plt
+
+    figure.tight_layout()
+    figure.savefig(path, dpi=dpi)
+    plt.close(figure)
