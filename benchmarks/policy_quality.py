@@ -34,7 +34,7 @@ CSV_COLUMNS = "algo,seed,state,fraction_below"
 def collect_states(model: Any, env_id: str, n_states: int, seed: int) -> np.ndarray:
     """``[n_states, obs_dim]`` observations visited by the agent's deterministic policy (episodes back to back)."""
     env = gym.make(env_id)
-    states = []
+    states: list[np.ndarray] = []
     obs, _ = env.reset(seed=seed)
     while len(states) < n_states:
         states.append(obs)

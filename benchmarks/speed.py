@@ -19,6 +19,7 @@ Writes ``speed.csv`` (a row as each configuration is measured, so an interrupted
 """
 
 import argparse
+import functools
 import json
 import math
 import statistics
@@ -210,7 +211,7 @@ def run_benchmark(args: argparse.Namespace, csv_path: Path) -> list[dict[str, An
             configs.append(
                 (
                     Config(task, "standard critic", k),
-                    lambda k=k, o=obs, c=critic, d=action_dim: standard_critic_round(c, o, k, d),
+                    functools.partial(standard_critic_round, critic, obs, k, action_dim),
                 )
             )
         for basis in args.bases:
@@ -220,6 +221,7 @@ def run_benchmark(args: argparse.Namespace, csv_path: Path) -> list[dict[str, An
                     n_action_samples=1, bank_memory_mb=args.bank_memory_mb,
                 )  # fmt: skip
                 policy = template.to(device)
+                assert policy.bank is not None  # bank_memory_mb > 0 and use_action_bank left on
                 for k in args.ks:
                     for sampling in ("shared", "per state"):
                         for features_from in ("bank", "recomputed"):
@@ -227,7 +229,7 @@ def run_benchmark(args: argparse.Namespace, csv_path: Path) -> list[dict[str, An
                                 task, "q-functional", k, basis, rank, policy.basis.n_features, sampling, features_from,
                                 policy.bank.size,
                             )  # fmt: skip
-                            configs.append((config, lambda p=policy, o=obs, c=config: q_functional_round(p, o, c)))
+                            configs.append((config, functools.partial(q_functional_round, policy, obs, config)))
         for config, make_round in configs:
             row = dict(config.__dict__, rounds=0, ms_per_round=math.nan, peak_mb=math.nan, status="ok")
             budget = args.memory_budget_gb * 2**30
@@ -279,7 +281,9 @@ def plot(rows: list[dict[str, Any]], tasks: list[str], main_rank: int, path: Pat
 
     figure, axes = plt.subplots(len(tasks), 2, figsize=(12, 4.5 * len(tasks)), squeeze=False)
     for task, (full, zoom) in zip(tasks, axes, strict=True):
-        lines = {"standard critic (SB3 ContinuousCritic)": dict(task=task, method="standard critic")}
+        lines: dict[str, dict[str, object]] = {
+            "standard critic (SB3 ContinuousCritic)": dict(task=task, method="standard critic")
+        }
         for sampling in ("shared", "per state"):
             for features_from in ("bank", "recomputed"):
                 lines[f"Q-functional, Legendre rank {main_rank}, {sampling}, {features_from}"] = dict(

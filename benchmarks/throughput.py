@@ -8,6 +8,7 @@ Writes ``benchmarks/results/throughput.md``.
 """
 
 import argparse
+import functools
 import statistics
 import time
 from pathlib import Path
@@ -24,7 +25,7 @@ from sb3_qfunctional import QFunctional, QFunctionalTD3
 
 def make_model(name: str, env_id: str, learning_starts: int, seed: int) -> Any:
     """Build one of the compared configurations (paper settings; only learning_starts is shortened)."""
-    common = dict(batch_size=512, buffer_size=100_000, learning_starts=learning_starts, seed=seed)
+    common: dict[str, Any] = dict(batch_size=512, buffer_size=100_000, learning_starts=learning_starts, seed=seed)
     if name == "QFunctionalTD3":
         return QFunctionalTD3("QFPolicy", env_id, **common)
     if name == "QFunctional":
@@ -100,9 +101,9 @@ def main() -> None:
     # Where the time goes: one gradient update and one acting step, timed alone, for each configuration.
     update_ms, act_ms = {}, {}
     for name, model in models.items():
-        update_ms[name] = time_per_call(lambda model=model: model.train(1, 512), 200)
+        update_ms[name] = time_per_call(functools.partial(model.train, 1, 512), 200)
         obs = model.env.reset()
-        act_ms[name] = time_per_call(lambda model=model, obs=obs: model.predict(obs), 1000)
+        act_ms[name] = time_per_call(functools.partial(model.predict, obs), 1000)
     op_table = profile_update(models["QFunctionalTD3"]) if "QFunctionalTD3" in models else ""
 
     baseline = statistics.median(rates["TD3"]) if "TD3" in rates else None
