@@ -209,6 +209,19 @@ def _acquire(lock: Path) -> bool:
     return False
 
 
+def library_versions() -> dict[str, str]:
+    """Versions of the libraries a run's result depends on, for its ``run.json``."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {}
+    for name in ("torch", "stable-baselines3", "sb3-contrib", "rl-zoo3", "gymnasium", "mujoco", "box2d", "numpy"):
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
 def _train(run: Run) -> Run:
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
     shutil.rmtree(run.folder, ignore_errors=True)
@@ -224,6 +237,7 @@ def _train(run: Run) -> Run:
     record = {
         "command": run.command,
         "settings": run.settings,
+        "libraries": library_versions(),  # recorded, not compared: an upgrade does not invalidate finished runs
         "returncode": run.returncode,
         "wall_seconds": run.wall_seconds,
         "cpu_seconds": run.cpu_seconds,

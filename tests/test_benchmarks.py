@@ -4,6 +4,7 @@ import csv
 import json
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 import torch as th
 import yaml
@@ -127,6 +128,7 @@ def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
     assert first.finished and not first.reused and first.cpu_seconds > 0
     record = json.loads((first.folder / "run.json").read_text())
     assert record["returncode"] == 0 and record["command"] == first.command and "yaml_sha256" in record["settings"]
+    assert record["libraries"]["torch"] == th.__version__ and record["libraries"]["gymnasium"] == gym.__version__
     again = run_all(variants=[variant], **arguments)[0]
     assert again.reused and again.wall_seconds == first.wall_seconds
     # a process that listed the run as pending before another one finished it: takes the record, trains nothing
