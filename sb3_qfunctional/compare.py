@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
+from sb3_qfunctional.reporting import command_line, library_versions, machine_description, save_figure, write_report
 
 DEFAULT_LOG_FOLDER = Path("logs/compare")
 DEFAULT_OUTPUT_DIR = Path("benchmarks/results")
@@ -207,19 +207,6 @@ def _acquire(lock: Path) -> bool:
             handle.write(str(os.getpid()))
         return True
     return False
-
-
-def library_versions() -> dict[str, str]:
-    """Versions of the libraries a run's result depends on, for its ``run.json``."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    versions = {}
-    for name in ("torch", "stable-baselines3", "sb3-contrib", "rl-zoo3", "gymnasium", "mujoco", "box2d", "numpy"):
-        try:
-            versions[name] = version(name)
-        except PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
 
 
 def _train(run: Run) -> Run:

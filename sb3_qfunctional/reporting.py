@@ -19,10 +19,24 @@ def command_line(module: str, argv: list[str] | None = None) -> str:
     return " ".join(["python", "-m", module, *(shlex.quote(arg) for arg in arguments)])
 
 
+LIBRARIES = ("torch", "stable-baselines3", "sb3-contrib", "rl-zoo3", "gymnasium", "mujoco", "box2d", "numpy")
+
+
+def library_versions() -> dict[str, str]:
+    """Installed versions of the libraries a result depends on (``not installed`` for those missing)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {}
+    for name in LIBRARIES:
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
 def machine_description() -> str:
     """CPU model, core count, OS, Python and library versions, and the date, for a results file."""
-    import gymnasium
-    import stable_baselines3
     import torch
 
     cpu = platform.processor() or platform.machine()
@@ -34,11 +48,11 @@ def machine_description() -> str:
                     break
     except OSError:
         pass
+    libraries = ", ".join(f"{name} {version}" for name, version in library_versions().items() if name != "torch")
     return (
         f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}; "
         f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads), "
-        f"stable-baselines3 {stable_baselines3.__version__}, gymnasium {gymnasium.__version__}; "
-        f"run on {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}"
+        f"{libraries}; run on {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}"
     )
 
 

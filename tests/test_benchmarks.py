@@ -11,6 +11,7 @@ import yaml
 from torch import nn
 
 from benchmarks import policy_quality, sampling_sweep, speed, sweeps
+from sb3_qfunctional import reporting
 from sb3_qfunctional.compare import Run, Variant, run_all, run_counts, run_one, unfinished_lines
 
 
@@ -113,6 +114,15 @@ def test_sweeps_smoke_trains_each_variant_once(tmp_path):
     config = (tmp_path / "logs" / "Pendulum-v1_300" / "legendre_rank3_recomputed_seed0" / "run.json").read_text()
     assert "use_action_bank=False" in config
     assert (tmp_path / "sweeps_Pendulum-v1_300.png").stat().st_size > 10_000
+
+
+def test_machine_description_names_the_library_versions(monkeypatch):
+    import stable_baselines3
+
+    assert f"stable-baselines3 {stable_baselines3.__version__}" in reporting.machine_description()
+    assert f"gymnasium {gym.__version__}" in reporting.machine_description()
+    monkeypatch.setattr(reporting, "LIBRARIES", ("torch", "no-such-package-here"))
+    assert reporting.library_versions() == {"torch": th.__version__, "no-such-package-here": "not installed"}
 
 
 def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
