@@ -8,7 +8,9 @@ recomputed for every draw (appendix Figures 3-4: return and wall clock).
 
 Every variant is the package's YAML setting for the task with one entry of ``policy_kwargs`` changed, trained
 through the compare tool's machinery (one zoo process per run, resumable: see ``python -m sb3_qfunctional.compare
---help``). Legendre rank 3 with the bank is the YAML setting itself and is shared by the three sweeps.
+--help``). Legendre rank 3 with the bank is the YAML setting itself: it is shared by the three sweeps, and its runs
+are the compare tool's ``qfunctional_td3`` runs (same folders, same command), so a task already compared is not
+trained again.
 
 Writes ``sweeps_<env>_<steps>.{csv,md,png}`` to ``--output-dir``.
 """
@@ -50,11 +52,15 @@ def variant(label: str, params: list[str], **kwargs: object) -> Variant:
 
 
 def sweep_variants(sweeps: list[str], params: list[str]) -> dict[str, list[Variant]]:
-    """The variants of each requested sweep (the YAML setting, ``legendre_rank3``, appears in each)."""
+    """
+    The variants of each requested sweep. The YAML setting, ``legendre_rank3``, appears in each; it overrides
+    nothing and trains in the compare tool's ``qfunctional_td3`` folders, sharing their runs.
+    """
+    baseline = Variant("legendre_rank3", ALGO, tuple(params), folder=ALGO)
     table = {
-        "rank": [variant(f"legendre_rank{rank}", params, rank=rank) for rank in (1, 2, 3, 4)],
-        "basis": [variant(f"{basis}_rank3", params, basis=basis) for basis in ("legendre", "polynomial", "fourier")],
-        "bank": [variant("legendre_rank3", params), variant("legendre_rank3_recomputed", params, use_action_bank=False)],
+        "rank": [baseline if rank == 3 else variant(f"legendre_rank{rank}", params, rank=rank) for rank in (1, 2, 3, 4)],
+        "basis": [baseline, *(variant(f"{basis}_rank3", params, basis=basis) for basis in ("polynomial", "fourier"))],
+        "bank": [baseline, variant("legendre_rank3_recomputed", params, use_action_bank=False)],
     }
     return {name: table[name] for name in sweeps}
 

@@ -48,18 +48,22 @@ class Variant:
     """
     One line of a comparison: an RL Zoo algorithm with this package's YAML settings and optional overrides.
 
-    :param label: name in tables, plots and folder names (letters, digits, ``_``, ``-``, ``.``)
+    :param label: name in tables and plots, and of the run folders (letters, digits, ``_``, ``-``, ``.``)
     :param algo: the zoo's algorithm name (``qfunctional_td3``, ``td3``, ...)
     :param params: overrides passed to the zoo's ``-params`` (``key:value`` strings)
+    :param folder: name of the run folders (``<folder>_seed<n>``) when not ``label``: two tools whose variants have
+        the same algorithm and overrides under different labels share their runs by naming the same folder
     """
 
     label: str
     algo: str
     params: tuple[str, ...] = ()
+    folder: str = ""
 
     def __post_init__(self) -> None:
-        if not self.label or not all(char.isalnum() or char in "_-." for char in self.label):
-            raise ValueError(f"Variant label must be letters, digits, '_', '-' or '.', got {self.label!r}")
+        for name in (self.label, self.folder or self.label):
+            if not name or not all(char.isalnum() or char in "_-." for char in name):
+                raise ValueError(f"Variant label and folder must be letters, digits, '_', '-' or '.', got {name!r}")
 
 
 @dataclass
@@ -265,7 +269,7 @@ def run_all(
     runs = []
     for seed in range(seeds):
         for variant in variants:
-            run = Run(variant, seed, root / f"{variant.label}_seed{seed}")
+            run = Run(variant, seed, root / f"{variant.folder or variant.label}_seed{seed}")
             run.command = train_command(env_id, variant, seed, steps, eval_freq, eval_episodes, run.folder)
             if not rerun:
                 run.load_record()

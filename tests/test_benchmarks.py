@@ -116,6 +116,21 @@ def test_sweeps_smoke_trains_each_variant_once(tmp_path):
     assert (tmp_path / "sweeps_Pendulum-v1_300.png").stat().st_size > 10_000
 
 
+def test_the_sweeps_baseline_reuses_the_compare_tools_qfunctional_td3_run(tmp_path):
+    smoke = dict(env_id="Pendulum-v1", seeds=1, steps=300, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
+    compared = run_all(
+        variants=[Variant("qfunctional_td3", "qfunctional_td3", ("learning_starts:100", "batch_size:32"))], **smoke
+    )[0]
+    assert compared.finished and not compared.reused
+    arguments = ["--smoke", "--sweeps", "bank", "--log-folder", str(tmp_path), "--output-dir", str(tmp_path)]
+    text = sweeps.main(arguments).read_text()
+    assert "1 runs trained by this call, 1 reused" in text  # only legendre_rank3_recomputed was trained
+    assert sorted(path.name for path in (tmp_path / "Pendulum-v1_300").glob("*_seed0")) == [
+        "legendre_rank3_recomputed_seed0",
+        "qfunctional_td3_seed0",
+    ]
+
+
 def test_machine_description_names_the_library_versions(monkeypatch):
     import stable_baselines3
 
