@@ -127,9 +127,11 @@ def plot(sweeps: dict[str, list[Variant]], curves: dict[str, tuple[np.ndarray, n
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    labels = list(dict.fromkeys(v.label for variants in sweeps.values() for v in variants))
+    colors = {label: f"C{index % 10}" for index, label in enumerate(labels)}  # the YAML setting: one colour throughout
     figure, axes = plt.subplots(1, len(sweeps), figsize=(6 * len(sweeps), 4.5), squeeze=False)
     for axis, (sweep, variants) in zip(axes[0], sweeps.items(), strict=True):
-        draw_curves(axis, {v.label: curves[v.label] for v in variants if v.label in curves})
+        draw_curves(axis, {v.label: curves[v.label] for v in variants if v.label in curves}, colors)
         axis.set_title(f"{env_id}: {sweep} sweep")
     save_figure(figure, path, dpi=110)
 

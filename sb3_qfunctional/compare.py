@@ -326,13 +326,17 @@ def iqm_with_ci(final_returns: dict[str, np.ndarray], reps: int) -> dict[str, tu
     return {algo: (float(point[algo][0]), float(intervals[algo][0, 0]), float(intervals[algo][1, 0])) for algo in scores}
 
 
-def draw_curves(axis: Any, curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
-    """Mean learning curve of each label with a band of one standard error over seeds, on a matplotlib axis."""
+def draw_curves(axis: Any, curves: dict[str, tuple[np.ndarray, np.ndarray]], colors: dict[str, str] | None = None) -> None:
+    """
+    Mean learning curve of each label with a band of one standard error over seeds, on a matplotlib axis.
+
+    :param colors: a colour per label (so a label shown in several panels keeps its colour); default: the cycle
+    """
     for label, (timesteps, returns) in curves.items():  # returns: [n_seeds, n_evals]
         mean = returns.mean(axis=0)
         stderr = returns.std(axis=0, ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else np.zeros_like(mean)
-        axis.plot(timesteps, mean, label=f"{label} ({len(returns)} seeds)")
-        axis.fill_between(timesteps, mean - stderr, mean + stderr, alpha=0.25)
+        (line,) = axis.plot(timesteps, mean, label=f"{label} ({len(returns)} seeds)", color=(colors or {}).get(label))
+        axis.fill_between(timesteps, mean - stderr, mean + stderr, alpha=0.25, color=line.get_color())
     axis.set_xlabel("environment steps")
     axis.set_ylabel("deterministic evaluation return")
     axis.legend(fontsize=8)

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import torch as th
 import yaml
@@ -129,6 +130,17 @@ def test_the_sweeps_baseline_reuses_the_compare_tools_qfunctional_td3_run(tmp_pa
         "legendre_rank3_recomputed_seed0",
         "qfunctional_td3_seed0",
     ]
+
+
+def test_sweeps_plot_keeps_each_variants_colour_in_every_panel(tmp_path, monkeypatch):
+    figures = []
+    monkeypatch.setattr(sweeps, "save_figure", lambda figure, path, dpi=120: figures.append(figure))
+    variants = sweeps.sweep_variants(list(sweeps.SWEEPS), [])
+    curves = {v.label: (np.arange(3), np.ones((2, 3))) for panel in variants.values() for v in panel}
+    sweeps.plot(variants, curves, "Pendulum-v1", tmp_path / "sweeps.png")
+    panels = [{line.get_label().split(" (")[0]: line.get_color() for line in axis.lines} for axis in figures[0].axes]
+    assert [len(set(panel.values())) for panel in panels] == [4, 3, 2]  # distinct within a panel
+    assert len({panel["legendre_rank3"] for panel in panels}) == 1  # the YAML setting: one colour in all three
 
 
 def test_machine_description_names_the_library_versions(monkeypatch):
