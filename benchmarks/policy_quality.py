@@ -104,7 +104,7 @@ def plot(fractions: dict[str, list[np.ndarray]], title: str, path: Path) -> None
 def main(argv: list[str] | None = None) -> Path:
     """Train or reuse the agents, measure, and write the results; returns the markdown report's path."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_run_arguments(parser, seeds=3, steps=100_000, env="LunarLanderContinuous-v3")
+    add_run_arguments(parser, seeds=3, steps=100_000, env="LunarLanderContinuous-v3", hyperparams="paper")
     parser.add_argument("--algos", nargs="+", default=["ddpg", "td3", "qfunctional"])
     parser.add_argument("--n-states", type=int, default=2000)
     parser.add_argument("--n-random-actions", type=int, default=10_000)
@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> Path:
     if args.smoke:
         apply_smoke_settings(args)
         args.n_states, args.n_random_actions = 20, 100
-    runs = run_from_args(args, [Variant(algo, algo, tuple(args.params)) for algo in args.algos])
+    runs = run_from_args(args, [Variant(algo, algo, tuple(args.params), hyperparams=args.hyperparams) for algo in args.algos])
     fractions: dict[str, list[np.ndarray]] = {}
     final_returns: dict[str, list[float]] = {}
     finished: list[Run] = [run for run in runs if run.finished]

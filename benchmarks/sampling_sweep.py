@@ -84,7 +84,7 @@ def plot(table: dict[int, tuple[list[float], ...]], title: str, path: Path) -> N
 def main(argv: list[str] | None = None) -> Path:
     """Train or reuse the agents, sweep, and write the results; returns the markdown report's path."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_run_arguments(parser, seeds=3, steps=100_000, env="Hopper-v5")
+    add_run_arguments(parser, seeds=3, steps=100_000, env="Hopper-v5", hyperparams="paper")
     parser.add_argument("--algo", default="qfunctional_td3", choices=["qfunctional_td3", "qfunctional"])
     parser.add_argument("--samples", nargs="+", type=int, default=list(SAMPLES))
     parser.add_argument("--sweep-episodes", type=int, default=10, help="evaluation episodes per setting and agent")
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> Path:
     if args.smoke:
         apply_smoke_settings(args)
         args.samples, args.sweep_episodes, args.fixed_states = [1, 10], 1, 50
-    runs = run_from_args(args, [Variant(args.algo, args.algo, tuple(args.params))])
+    runs = run_from_args(args, [Variant(args.algo, args.algo, tuple(args.params), hyperparams=args.hyperparams)])
     table: dict[int, tuple[list[float], ...]] = {n: ([], [], []) for n in args.samples}
     name = f"sampling_sweep_{args.env}_{args.steps}"
     args.output_dir.mkdir(parents=True, exist_ok=True)

@@ -47,20 +47,23 @@ def policy_kwargs(basis: str = "legendre", rank: int = 3, use_action_bank: bool 
     return f"dict(basis={basis!r}, rank={rank}, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2{bank})"
 
 
-def variant(label: str, params: list[str], **kwargs: object) -> Variant:
-    return Variant(label, ALGO, (*params, f'policy_kwargs:"{policy_kwargs(**kwargs)}"'))  # type: ignore[arg-type]
+def variant(label: str, params: list[str], hyperparams: str, **kwargs: object) -> Variant:
+    overrides = (*params, f'policy_kwargs:"{policy_kwargs(**kwargs)}"')  # type: ignore[arg-type]
+    return Variant(label, ALGO, overrides, hyperparams=hyperparams)
 
 
-def sweep_variants(sweeps: list[str], params: list[str]) -> dict[str, list[Variant]]:
+def sweep_variants(sweeps: list[str], params: list[str], hyperparams: str = "paper") -> dict[str, list[Variant]]:
     """
     The variants of each requested sweep. The YAML setting, ``legendre_rank3``, appears in each; it overrides
     nothing and trains in the compare tool's ``qfunctional_td3`` folders, sharing their runs.
+
+    :param hyperparams: the hyperparameter set of the YAML setting (the paper's, for the appendix figures)
     """
-    baseline = Variant("legendre_rank3", ALGO, tuple(params), folder=ALGO)
+    baseline = Variant("legendre_rank3", ALGO, tuple(params), folder=ALGO, hyperparams=hyperparams)
     table = {
-        "rank": [baseline if rank == 3 else variant(f"legendre_rank{rank}", params, rank=rank) for rank in (1, 2, 3, 4)],
-        "basis": [baseline, *(variant(f"{basis}_rank3", params, basis=basis) for basis in ("polynomial", "fourier"))],
-        "bank": [baseline, variant("legendre_rank3_recomputed", params, use_action_bank=False)],
+        "rank": [baseline if rank == 3 else variant(f"legendre_rank{rank}", params, hyperparams, rank=rank) for rank in (1, 2, 3, 4)],
+        "basis": [baseline, *(variant(f"{basis}_rank3", params, hyperparams, basis=basis) for basis in ("polynomial", "fourier"))],
+        "bank": [baseline, variant("legendre_rank3_recomputed", params, hyperparams, use_action_bank=False)],
     }
     return {name: table[name] for name in sweeps}
 
@@ -68,7 +71,7 @@ def sweep_variants(sweeps: list[str], params: list[str]) -> dict[str, list[Varia
 def main(argv: list[str] | None = None) -> Path:
     """Train (or reuse) every variant and write the three tables; returns the markdown report's path."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_run_arguments(parser, seeds=3, steps=20_000, env="Pendulum-v1")
+    add_run_arguments(parser, seeds=3, steps=20_000, env="Pendulum-v1", hyperparams="paper")
     parser.add_argument("--sweeps", nargs="+", default=list(SWEEPS), choices=SWEEPS)
     parser.add_argument(
         "--only", nargs="+", default=None, metavar="LABEL",
@@ -78,7 +81,7 @@ def main(argv: list[str] | None = None) -> Path:
     args = parser.parse_args(argv)
     if args.smoke:
         apply_smoke_settings(args)
-    sweeps = sweep_variants(args.sweeps, args.params)
+    sweeps = sweep_variants(args.sweeps, args.params, args.hyperparams)
     unique = list({v.label: v for variants in sweeps.values() for v in variants}.values())
     if args.only is not None and set(args.only) - {v.label for v in unique}:
         unknown = sorted(set(args.only) - {v.label for v in unique})
@@ -103,7 +106,7 @@ def main(argv: list[str] | None = None) -> Path:
         f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each; "
         f"{run_counts(runs)}",
         "",
-        settings_line(args).replace("`hyperparams/{algo}.yml`", f"`hyperparams/{ALGO}.yml`"),
+        settings_line(args).replace("{algo}.yml", f"{ALGO}.yml"),
     ]
     titles = {
         "rank": "Legendre basis, rank 1-4 (appendix Figure 5)",

@@ -3,6 +3,10 @@ Side-by-side comparison of algorithms through RL Zoo, with this package's YAML s
 
     python -m sb3_qfunctional.compare --env Pendulum-v1 --algos qfunctional_td3 td3 sac ddpg --seeds 3 --steps 20000
 
+``--hyperparams default`` (the default) takes ``hyperparams/{algo}.yml``: the recommended Q-functional settings and
+RL Zoo's tuned settings for the baselines; ``--hyperparams paper`` takes ``hyperparams/paper/{algo}.yml``, the paper's
+Tables 2 and 3 for all of them (the Figure 4 reproduction).
+
 Each (algorithm, seed) is one ``python -m sb3_qfunctional.zoo train`` process (``--jobs`` at a time, one torch thread
 each); the zoo's EvalCallback evaluates the deterministic policy every ``--eval-freq`` steps. Written to
 ``--output-dir`` as ``compare_<env>_<steps>.{md,png,csv}``: learning curves (mean over seeds, with a band of one
@@ -53,17 +57,27 @@ class Variant:
     :param params: overrides passed to the zoo's ``-params`` (``key:value`` strings)
     :param folder: name of the run folders (``<folder>_seed<n>``) when not ``label``: two tools whose variants have
         the same algorithm and overrides under different labels share their runs by naming the same folder
+    :param hyperparams: which of this package's hyperparameter sets (``sb3_qfunctional.zoo.HYPERPARAMS_SETS``) the
+        YAML file comes from
     """
 
     label: str
     algo: str
     params: tuple[str, ...] = ()
     folder: str = ""
+    hyperparams: str = "default"
 
     def __post_init__(self) -> None:
         for name in (self.label, self.folder or self.label):
             if not name or not all(char.isalnum() or char in "_-." for char in name):
                 raise ValueError(f"Variant label and folder must be letters, digits, '_', '-' or '.', got {name!r}")
+        self.yaml_file()  # an unknown hyperparameter set is an error here, not in the zoo process
+
+    def yaml_file(self) -> Path:
+        """This package's YAML file for the variant's algorithm and set (when it does not exist, the zoo's own)."""
+        from sb3_qfunctional.zoo import hyperparams_file
+
+        return hyperparams_file(self.algo, self.hyperparams)
 
 
 @dataclass
@@ -139,7 +153,7 @@ class Run:
         """What the command line does not show: the YAML file's hash and the package version."""
         from sb3_qfunctional import __version__
 
-        yaml_file = Path(__file__).parent / "hyperparams" / f"{self.variant.algo}.yml"
+        yaml_file = self.variant.yaml_file()
         digest = hashlib.sha256(yaml_file.read_bytes()).hexdigest()[:16] if yaml_file.exists() else "none"
         return {"yaml_sha256": digest, "sb3_qfunctional": __version__}
 
@@ -167,6 +181,8 @@ def train_command(
     command = [sys.executable, "-m", "sb3_qfunctional.zoo", "train", "--algo", variant.algo, "--env", env_id]
     command += ["-n", str(steps), "--seed", str(seed), "-f", str(folder)]
     command += ["--eval-freq", str(eval_freq), "--eval-episodes", str(eval_episodes), "--n-eval-envs", "1"]
+    if variant.yaml_file().is_file():
+        command += ["--conf-file", str(variant.yaml_file())]
     if variant.params:
         command += ["-params", *variant.params]
     return command
@@ -415,9 +431,17 @@ def unfinished_lines(runs: Sequence[Run]) -> list[str]:
     return lines
 
 
-def add_run_arguments(parser: argparse.ArgumentParser, seeds: int, steps: int, env: str) -> None:
+def add_run_arguments(
+    parser: argparse.ArgumentParser, seeds: int, steps: int, env: str, hyperparams: str = "default"
+) -> None:
     """The options shared by the compare tool and the benchmark scripts built on it."""
+    from sb3_qfunctional.zoo import HYPERPARAMS_SETS
+
     parser.add_argument("--env", default=env)
+    parser.add_argument(
+        "--hyperparams", default=hyperparams, choices=sorted(HYPERPARAMS_SETS),
+        help="; ".join(f"{name}: {text}" for name, text in HYPERPARAMS_SETS.items()) + f" (default: {hyperparams})",
+    )  # fmt: skip
     parser.add_argument("--seeds", type=int, default=seeds)
     parser.add_argument("--steps", type=int, default=steps)
     parser.add_argument("--eval-freq", type=int, default=None, help="default: steps / 10")
@@ -457,8 +481,11 @@ def run_from_args(args: argparse.Namespace, variants: Sequence[Variant], only: C
 
 
 def settings_line(args: argparse.Namespace) -> str:
+    from sb3_qfunctional.zoo import HYPERPARAMS_SETS
+
+    folder = "hyperparams/" if args.hyperparams == "default" else f"hyperparams/{args.hyperparams}/"
     return (
-        "Settings: this package's `hyperparams/{algo}.yml` (the paper's Tables 2 and 3)"
+        f"Settings: this package's `{folder}{{algo}}.yml` ({HYPERPARAMS_SETS[args.hyperparams]})"
         + (f", with `-params {' '.join(args.params)}`" if args.params else "")
         + f". Deterministic evaluation every {args.eval_freq} steps over {args.eval_episodes} episodes; final = last "
         "evaluation. Steps/s: training steps over the process's wall clock and over its CPU time (one torch thread; "
@@ -481,7 +508,8 @@ def main(argv: list[str] | None = None) -> Path:
     add_run_arguments(parser, seeds=3, steps=20_000, env="Pendulum-v1")
     parser.add_argument("--algos", nargs="+", default=["qfunctional_td3", "td3", "sac", "ddpg"])
     args = parser.parse_args(argv)
-    runs = run_from_args(args, [Variant(algo, algo, tuple(args.params)) for algo in args.algos])
+    variants = [Variant(algo, algo, tuple(args.params), hyperparams=args.hyperparams) for algo in args.algos]
+    runs = run_from_args(args, variants)
     name = f"compare_{args.env}_{args.steps}"
     table, _ = write_results(runs, args.env, args.steps, name, args.output_dir, args.bootstrap_reps)
     lines = [

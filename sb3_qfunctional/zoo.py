@@ -5,10 +5,13 @@ script ``sb3-qfunctional-zoo``.
 ``<script>`` is ``train``, ``enjoy``, ``record_video``, ``plots`` (the zoo's ``plot_train``), ``all_plots`` or
 ``plot_from_file``; every flag is the zoo's own. This module only adds ``qfunctional`` and ``qfunctional_td3`` to the
 zoo's algorithm and hyperparameter-sampler tables, and, for ``train`` without ``--conf-file``, points the zoo at this
-package's ``hyperparams/{algo}.yml`` (the paper's settings, also for the ``td3``, ``ddpg`` and ``sac`` baselines).
+package's ``hyperparams/{algo}.yml``: the recommended Q-functional settings, and RL Zoo's own tuned settings for the
+``td3``, ``ddpg``, ``sac`` and ``crossq`` baselines (on the -v5 MuJoCo ids, which the zoo's files lack). The paper's
+exact settings are ``hyperparams/paper/{algo}.yml``: pass one as ``--conf-file`` (``hyperparams_file(algo, "paper")``).
 """
 
 import importlib
+import importlib.resources
 import runpy
 import sys
 from collections.abc import Callable
@@ -17,8 +20,27 @@ from pathlib import Path
 from sb3_qfunctional.qfunctional import QFunctional
 from sb3_qfunctional.qfunctional_td3 import QFunctionalTD3
 
-#: This package's hyperparameter files, one per algorithm (shipped as package data).
-HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
+#: The hyperparameter sets, one YAML file per algorithm in each: the top-level ``hyperparams/`` folder of the
+#: repository, shipped inside the package as ``sb3_qfunctional/hyperparams/``.
+HYPERPARAMS_SETS: dict[str, str] = {
+    "default": "recommended Q-functional settings; RL Zoo's tuned settings for the baselines",
+    "paper": "the paper's Tables 2 and 3, for the Q-functionals and the baselines",
+}
+
+
+def hyperparams_file(algo: str, hyperparams: str = "default") -> Path:
+    """
+    This package's YAML file of ``algo`` in one hyperparameter set (it may not exist: the zoo's own lookup applies).
+
+    :param algo: the zoo's algorithm name
+    :param hyperparams: a key of ``HYPERPARAMS_SETS``
+    """
+    if hyperparams not in HYPERPARAMS_SETS:
+        raise ValueError(f"Unknown hyperparameter set {hyperparams!r}: use one of {sorted(HYPERPARAMS_SETS)}")
+    folder = importlib.resources.files("sb3_qfunctional.hyperparams")
+    if hyperparams != "default":
+        folder = folder / hyperparams
+    return Path(str(folder / f"{algo}.yml"))
 
 
 def register() -> None:
@@ -48,7 +70,7 @@ def with_default_conf_file(argv: list[str]) -> list[str]:
             algo = argv[index + 1]
         elif arg.startswith("--algo="):
             algo = arg.split("=", 1)[1]
-    conf_file = HYPERPARAMS_DIR / f"{algo}.yml"
+    conf_file = hyperparams_file(algo)
     return [*argv, "--conf-file", str(conf_file)] if conf_file.is_file() else argv
 
 

@@ -13,7 +13,8 @@ from torch import nn
 
 from benchmarks import policy_quality, sampling_sweep, speed, sweeps
 from sb3_qfunctional import reporting
-from sb3_qfunctional.compare import Run, Variant, run_all, run_counts, run_one, unfinished_lines
+from sb3_qfunctional.compare import Run, Variant, run_all, run_counts, run_one, train_command, unfinished_lines
+from sb3_qfunctional.zoo import hyperparams_file
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:
@@ -120,7 +121,8 @@ def test_sweeps_smoke_trains_each_variant_once(tmp_path):
 def test_the_sweeps_baseline_reuses_the_compare_tools_qfunctional_td3_run(tmp_path):
     smoke = dict(env_id="Pendulum-v1", seeds=1, steps=300, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
     compared = run_all(
-        variants=[Variant("qfunctional_td3", "qfunctional_td3", ("learning_starts:100", "batch_size:32"))], **smoke
+        variants=[Variant("qfunctional_td3", "qfunctional_td3", ("learning_starts:100", "batch_size:32"), hyperparams="paper")],
+        **smoke,
     )[0]
     assert compared.finished and not compared.reused
     arguments = ["--smoke", "--sweeps", "bank", "--log-folder", str(tmp_path), "--output-dir", str(tmp_path)]
@@ -152,8 +154,20 @@ def test_machine_description_names_the_library_versions(monkeypatch):
     assert reporting.library_versions() == {"torch": th.__version__, "no-such-package-here": "not installed"}
 
 
+def test_a_variant_trains_with_the_yaml_file_of_its_hyperparameter_set(tmp_path):
+    paper, default = Variant("td3", "td3", hyperparams="paper"), Variant("td3", "td3")
+    for variant in (paper, default):
+        command = train_command("Hopper-v5", variant, 0, 1000, 100, 1, tmp_path)
+        assert command[command.index("--conf-file") + 1] == str(hyperparams_file("td3", variant.hyperparams))
+    settings = [Run(variant, 0, tmp_path).settings["yaml_sha256"] for variant in (paper, default)]
+    assert settings[0] != settings[1]  # a finished run of one set is never reused for the other
+    assert "--conf-file" not in train_command("Pendulum-v1", Variant("ppo", "ppo"), 0, 100, 10, 1, tmp_path)
+    with pytest.raises(ValueError, match="Unknown hyperparameter set"):
+        Variant("td3", "td3", hyperparams="tuned")
+
+
 def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
-    files = Path(__file__).parents[1] / "sb3_qfunctional" / "hyperparams" / "qfunctional_td3.yml"
+    files = hyperparams_file(sweeps.ALGO, "paper")
     for env_id, settings in yaml.safe_load(files.read_text()).items():
         assert eval(settings["policy_kwargs"], {"nn": nn}) == eval(sweeps.policy_kwargs(), {"nn": nn}), env_id
 

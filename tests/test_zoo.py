@@ -10,9 +10,10 @@ import pytest
 import yaml
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
-from sb3_qfunctional.zoo import HYPERPARAMS_DIR, main, register, with_default_conf_file
+from sb3_qfunctional.zoo import HYPERPARAMS_SETS, hyperparams_file, main, register, with_default_conf_file
 
 ALGOS = ["qfunctional", "qfunctional_td3", "td3", "ddpg", "sac"]
+BASELINES = ["td3", "ddpg", "sac", "crossq"]
 PAPER_TASKS = [
     "Pendulum-v1",
     "Reacher-v5",
@@ -61,16 +62,34 @@ def test_sampled_hyperparameters_build_a_model_and_convert_back(algo):
 
 
 @pytest.mark.parametrize("algo", ALGOS)
-def test_each_yaml_covers_the_paper_tasks_and_says_where_its_numbers_come_from(algo):
-    path = HYPERPARAMS_DIR / f"{algo}.yml"
-    text = path.read_text()
+def test_each_paper_yaml_covers_the_paper_tasks_and_says_where_its_numbers_come_from(algo):
+    text = hyperparams_file(algo, "paper").read_text()
     assert text.startswith("# ") and "Table" in text.split("\n\n")[0]
     assert sorted(yaml.safe_load(text)) == sorted(PAPER_TASKS)
 
 
-@pytest.mark.parametrize("env_id", PAPER_TASKS)
-@pytest.mark.parametrize("algo", ALGOS)
-def test_every_yaml_entry_builds_through_the_zoo_and_takes_a_step(algo, env_id, tmp_path):
+def test_hyperparameter_files_sit_in_the_top_level_folder_and_ship_in_the_package():
+    repository = Path(__file__).parents[1] / "hyperparams"
+    assert hyperparams_file("td3").resolve() == (repository / "td3.yml").resolve()  # an editable install maps it
+    assert hyperparams_file("td3", "paper").resolve() == (repository / "paper" / "td3.yml").resolve()
+    with pytest.raises(ValueError, match="Unknown hyperparameter set 'tuned'.*default.*paper"):
+        hyperparams_file("td3", "tuned")
+    assert sorted(HYPERPARAMS_SETS) == ["default", "paper"]
+
+
+@pytest.mark.parametrize("algo", BASELINES)
+def test_default_baselines_are_rl_zoos_own_tuned_entries(algo):
+    """The baselines' defaults are the zoo's YAML entries, the MuJoCo ones moved from the -v4 to the -v5 ids."""
+    import rl_zoo3
+
+    zoo = yaml.safe_load((Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml").read_text())
+    ours = yaml.safe_load(hyperparams_file(algo).read_text())
+    assert {"Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5"} <= set(ours)
+    for env_id, settings in ours.items():
+        assert settings == zoo[env_id.replace("-v5", "-v4")], env_id
+
+
+def setup_zoo_model(algo: str, env_id: str, config: Path, folder: Path):  # type: ignore[no-untyped-def]
     register()
     from rl_zoo3.exp_manager import ExperimentManager
 
@@ -78,22 +97,39 @@ def test_every_yaml_entry_builds_through_the_zoo_and_takes_a_step(algo, env_id, 
         argparse.Namespace(),
         algo,
         env_id,
-        str(tmp_path),
+        str(folder),
         n_timesteps=1,
         eval_freq=-1,
-        config=str(HYPERPARAMS_DIR / f"{algo}.yml"),
+        config=str(config),
         verbose=0,
-        hyperparams={"learning_starts": 0, "buffer_size": 1000},  # small, so that 45 models fit in a test run
+        hyperparams={"learning_starts": 0, "buffer_size": 1000},  # small, so that many models fit in a test run
     )
     model, _ = manager.setup_experiment()  # type: ignore[misc]
+    return model
+
+
+@pytest.mark.parametrize("env_id", PAPER_TASKS)
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_paper_yaml_entry_builds_through_the_zoo_and_takes_a_step(algo, env_id, tmp_path):
+    model = setup_zoo_model(algo, env_id, hyperparams_file(algo, "paper"), tmp_path)
     # An unknown key would have failed in the algorithm's constructor above.
     model.learn(1)
     assert model.num_timesteps == 1
 
 
+@pytest.mark.parametrize("algo", ["qfunctional", "qfunctional_td3", *BASELINES])
+def test_every_default_yaml_entry_builds_through_the_zoo_and_takes_a_step(algo, tmp_path):
+    for env_id in yaml.safe_load(hyperparams_file(algo).read_text()):
+        if algo == "crossq" and env_id != "Hopper-v5":
+            continue  # its [2048, 2048] critics are slow to build; the MuJoCo entries are one shared entry
+        model = setup_zoo_model(algo, env_id, hyperparams_file(algo), tmp_path / env_id)
+        model.learn(1)
+        assert model.num_timesteps >= 1, env_id  # SAC's BipedalWalker entry collects train_freq=64 steps at once
+
+
 def test_default_conf_file_is_this_packages_yaml_unless_given():
-    assert with_default_conf_file(["--algo", "td3", "--env", "Hopper-v5"])[-1] == str(HYPERPARAMS_DIR / "td3.yml")
-    assert with_default_conf_file(["--algo=qfunctional"])[-1] == str(HYPERPARAMS_DIR / "qfunctional.yml")
+    assert with_default_conf_file(["--algo", "td3", "--env", "Hopper-v5"])[-1] == str(hyperparams_file("td3"))
+    assert with_default_conf_file(["--algo=qfunctional"])[-1] == str(hyperparams_file("qfunctional"))
     assert with_default_conf_file(["--algo", "td3", "--conf-file", "mine.yml"]) == ["--algo", "td3", "--conf-file", "mine.yml"]
     assert with_default_conf_file(["--algo", "ppo"]) == ["--algo", "ppo"]  # no YAML of ours: the zoo's own
 

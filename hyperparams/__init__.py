@@ -1,0 +1,1 @@
+"""RL Zoo hyperparameter files (YAML), shipped inside the package as ``sb3_qfunctional.hyperparams``."""

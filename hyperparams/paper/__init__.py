@@ -1,0 +1,1 @@
+"""The paper's exact settings (Tables 2 and 3), for RL Zoo's ``--conf-file``."""
