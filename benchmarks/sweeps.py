@@ -60,9 +60,11 @@ def sweep_variants(sweeps: list[str], params: list[str], hyperparams: str = "pap
     :param hyperparams: the hyperparameter set of the YAML setting (the paper's, for the appendix figures)
     """
     baseline = Variant("legendre_rank3", ALGO, tuple(params), folder=ALGO, hyperparams=hyperparams)
+    ranks = [baseline if rank == 3 else variant(f"legendre_rank{rank}", params, hyperparams, rank=rank) for rank in (1, 2, 3, 4)]
+    bases = [variant(f"{basis}_rank3", params, hyperparams, basis=basis) for basis in ("polynomial", "fourier")]
     table = {
-        "rank": [baseline if rank == 3 else variant(f"legendre_rank{rank}", params, hyperparams, rank=rank) for rank in (1, 2, 3, 4)],
-        "basis": [baseline, *(variant(f"{basis}_rank3", params, hyperparams, basis=basis) for basis in ("polynomial", "fourier"))],
+        "rank": ranks,
+        "basis": [baseline, *bases],
         "bank": [baseline, variant("legendre_rank3_recomputed", params, hyperparams, use_action_bank=False)],
     }
     return {name: table[name] for name in sweeps}

@@ -121,8 +121,7 @@ def test_sweeps_smoke_trains_each_variant_once(tmp_path):
 def test_the_sweeps_baseline_reuses_the_compare_tools_qfunctional_td3_run(tmp_path):
     smoke = dict(env_id="Pendulum-v1", seeds=1, steps=300, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
     compared = run_all(
-        variants=[Variant("qfunctional_td3", "qfunctional_td3", ("learning_starts:100", "batch_size:32"), hyperparams="paper")],
-        **smoke,
+        variants=[Variant(sweeps.ALGO, sweeps.ALGO, ("learning_starts:100", "batch_size:32"), hyperparams="paper")], **smoke
     )[0]
     assert compared.finished and not compared.reused
     arguments = ["--smoke", "--sweeps", "bank", "--log-folder", str(tmp_path), "--output-dir", str(tmp_path)]

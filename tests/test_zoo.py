@@ -72,7 +72,7 @@ def test_hyperparameter_files_sit_in_the_top_level_folder_and_ship_in_the_packag
     repository = Path(__file__).parents[1] / "hyperparams"
     assert hyperparams_file("td3").resolve() == (repository / "td3.yml").resolve()  # an editable install maps it
     assert hyperparams_file("td3", "paper").resolve() == (repository / "paper" / "td3.yml").resolve()
-    with pytest.raises(ValueError, match="Unknown hyperparameter set 'tuned'.*default.*paper"):
+    with pytest.raises(ValueError, match=r"Unknown hyperparameter set 'tuned'.*default.*paper"):
         hyperparams_file("td3", "tuned")
     assert sorted(HYPERPARAMS_SETS) == ["default", "paper"]
 
