@@ -60,7 +60,7 @@ def sweep_variants(sweeps: list[str], params: list[str], hyperparams: str = "pap
     :param hyperparams: the hyperparameter set of the YAML setting (the paper's, for the appendix figures)
     """
     baseline = Variant("legendre_rank3", ALGO, tuple(params), folder=ALGO, hyperparams=hyperparams)
-    ranks = [baseline if rank == 3 else variant(f"legendre_rank{rank}", params, hyperparams, rank=rank) for rank in (1, 2, 3, 4)]
+    ranks = [baseline if r == 3 else variant(f"legendre_rank{r}", params, hyperparams, rank=r) for r in (1, 2, 3, 4)]
     bases = [variant(f"{basis}_rank3", params, hyperparams, basis=basis) for basis in ("polynomial", "fourier")]
     table = {
         "rank": ranks,
