@@ -186,7 +186,7 @@ def estimated_bytes(config: Config, batch: int, obs_dim: int, action_dim: int) -
         return 4 * pairs * (2 * obs_dim + 3 * action_dim + 3 * max(NET_ARCH) + 1)  # the obs copied by repeat and cat
     rows = config.k if config.sampling == "shared" else pairs
     per_row = config.n_features  # the features gathered from the bank, or computed: then the running product, the
-    # factor of the next dimension and the 1-D values are alive at once (see ActionBasis._product_over_dimensions)
+    # next slot's factor and the 1-D values are alive at once (see ProductBasis._unscaled_features)
     if config.features_from == "recomputed":
         per_row = 3 * config.n_features + 3 * action_dim * (config.rank + 1)
     return 4 * (rows * per_row + pairs + batch * (config.n_features + 2 * max(NET_ARCH)))

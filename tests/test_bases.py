@@ -160,11 +160,18 @@ def test_make_basis_checks_an_instance_against_the_action_space():
 
 
 @pytest.mark.parametrize("basis_class", [LegendreBasis, PolynomialBasis])
-def test_single_gather_and_per_dimension_paths_agree(basis_class, monkeypatch):
-    import sb3_qfunctional.common.bases as bases
-
-    basis = basis_class(4, 3)
-    actions = th.rand(6, 5, 4) * 2 - 1
-    single_gather = basis(actions)
-    monkeypatch.setattr(bases, "_SINGLE_GATHER_LIMIT", 0)
-    th.testing.assert_close(basis(actions), single_gather)
+@pytest.mark.parametrize(("action_dim", "rank"), [(1, 1), (1, 4), (4, 3), (6, 2), (17, 3)])
+def test_product_features_from_the_non_constant_factors_match_the_product_over_all_dimensions(
+    basis_class, action_dim, rank
+):
+    basis = basis_class(action_dim, rank)
+    actions = th.rand(6, 5, action_dim, dtype=th.float64) * 2 - 1
+    one_dimensional = {  # p_n(a) for n = 0 .. rank, straight from the definitions
+        LegendreBasis: lambda a, n: th.special.legendre_polynomial_p(a, n),
+        PolynomialBasis: lambda a, n: a**n,
+    }[basis_class]
+    expected = th.ones(6, 5, basis.n_terms, dtype=th.float64)
+    for term, exponents in enumerate(basis.multi_indices.tolist()):
+        for dim, degree in enumerate(exponents):
+            expected[..., term] *= one_dimensional(actions[..., dim], degree)
+    th.testing.assert_close(basis(actions), (expected * basis.scale.double()).float())

@@ -6,7 +6,7 @@ from stable_baselines3.common.utils import ConstantSchedule
 
 from sb3_qfunctional import FourierBasis, LegendreBasis, QFunctionalPolicy
 from sb3_qfunctional.common.action_bank import MAX_BANK_SIZE, ActionBank, resolve_bank_size
-from sb3_qfunctional.common.policies import EnsembleLinear, EnsembleMLP
+from sb3_qfunctional.common.torch_layers import EnsembleLinear, EnsembleMLP
 
 OBS_SPACE = spaces.Box(-5, 5, shape=(11,), dtype=np.float32)
 ACTION_SPACE = spaces.Box(-1, 1, shape=(3,), dtype=np.float32)

@@ -18,8 +18,9 @@ from sb3_qfunctional.common.validation import check_finite_number, check_positiv
 MAX_BANK_SIZE = 1_000_000
 #: Default memory budget of the bank (actions + features, float32), in MiB.
 DEFAULT_BANK_MEMORY_MB = 256.0
-# Features are computed this many actions at a time while the bank is built.
+# Features are computed at most this many actions, and this many feature values, at a time while the bank is built.
 _BUILD_CHUNK = 65_536
+_BUILD_CHUNK_VALUES = 2**24
 
 
 def bytes_per_bank_entry(basis: ActionBasis) -> int:
@@ -82,9 +83,10 @@ class ActionBank(nn.Module):
         device = basis.scale.device
         actions = th.rand(size, basis.action_dim, device=device) * 2 - 1  # [size, d]
         features = th.empty(size, basis.n_features, device=device)  # [size, F]
+        chunk = max(1, min(_BUILD_CHUNK, _BUILD_CHUNK_VALUES // basis.n_features))  # Humanoid: 14,716 actions
         with th.no_grad():
-            for start in range(0, size, _BUILD_CHUNK):
-                features[start : start + _BUILD_CHUNK] = basis(actions[start : start + _BUILD_CHUNK])
+            for start in range(0, size, chunk):
+                features[start : start + chunk] = basis(actions[start : start + chunk])
         self.register_buffer("actions", actions, persistent=False)
         self.register_buffer("features", features, persistent=False)
 

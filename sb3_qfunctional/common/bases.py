@@ -40,10 +40,6 @@ def total_degree_multi_indices(action_dim: int, rank: int) -> list[tuple[int, ..
     return indices
 
 
-# Above this many gathered values, features are built one dimension at a time (see _product_over_dimensions).
-_SINGLE_GATHER_LIMIT = 2**22
-
-
 class ActionBasis(nn.Module):
     """
     Base class of the action bases: maps actions ``[..., d]`` in ``[-1, 1]`` to features ``[..., n_features]``.
@@ -58,7 +54,6 @@ class ActionBasis(nn.Module):
 
     name: str = ""
     multi_indices: th.Tensor
-    flat_indices: th.Tensor
     scale: th.Tensor
 
     def __init__(self, action_dim: int, rank: int = 3, scale_power: float = 2.0):
@@ -71,9 +66,6 @@ class ActionBasis(nn.Module):
         norms[norms == 0] = 1.0  # the constant term is divided by 1
         scale = (1.0 / norms**self.scale_power).float()  # [n_terms]
         self.register_buffer("multi_indices", indices, persistent=False)
-        # Position of (dimension j, degree c_j) in the flattened [d * (rank + 1)] table of 1-D values.
-        flat_indices = (th.arange(self.action_dim) * (self.rank + 1) + indices).reshape(-1)  # [n_terms * d]
-        self.register_buffer("flat_indices", flat_indices, persistent=False)
         self.register_buffer("scale", self._expand_scale(scale), persistent=False)
 
     @property
@@ -90,45 +82,121 @@ class ActionBasis(nn.Module):
         """Per-feature scaling from the per-term scaling (identity unless a term has several features)."""
         return scale
 
-    def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
-        raise NotImplementedError
+    def _check_actions(self, actions: th.Tensor) -> None:
+        if actions.shape[-1:] != (self.action_dim,):
+            raise ValueError(
+                f"{type(self).__name__} expects actions with last dimension {self.action_dim}, "
+                f"got shape {tuple(actions.shape)}"
+            )
 
     def forward(self, actions: th.Tensor) -> th.Tensor:
         """
         :param actions: ``[..., action_dim]`` in ``[-1, 1]``
         :return: features ``[..., n_features]`` (same dtype as the basis buffers: float32)
         """
-        if actions.shape[-1:] != (self.action_dim,):
-            raise ValueError(
-                f"{type(self).__name__} expects actions with last dimension {self.action_dim}, "
-                f"got shape {tuple(actions.shape)}"
-            )
+        self._check_actions(actions)
         return self._unscaled_features(actions.to(self.scale.dtype)) * self.scale
 
-    def _product_over_dimensions(self, values: th.Tensor) -> th.Tensor:
+    def value_and_gradient(self, coefficients: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
-        Tensor-product features from 1-D values.
+        ``Q(s, a) = coefficients(s) . features(a)`` and its gradient with respect to the action, in closed form (no
+        autograd, no pass through the network), for ``M`` actions per state: what an action optimizer climbs.
 
-        :param values: ``[..., d, rank + 1]``: ``values[..., j, n]`` is the degree-``n`` 1-D function of ``a_j``
-        :return: ``[..., n_terms]``: ``prod_j values[..., j, c_j]`` for each multi-index ``c``
+        :param coefficients: ``[B, n_features]``
+        :param actions: ``[B, M, action_dim]`` in ``[-1, 1]``
+        :return: ``Q`` ``[B, M]`` and ``dQ / da`` ``[B, M, action_dim]``
         """
-        leading = values.shape[:-2]
-        if values[..., 0, 0].numel() * self.n_terms * self.action_dim <= _SINGLE_GATHER_LIMIT:
-            # Small inputs (a training batch): one gather of [..., n_terms, d] and a product, the fastest way.
-            table = values.reshape(*leading, self.action_dim * (self.rank + 1))
-            gathered = table.index_select(-1, self.flat_indices).view(*leading, self.n_terms, self.action_dim)
-            return gathered.prod(dim=-1)
-        # Large inputs: one gather per dimension keeps memory at [..., n_terms] even for Humanoid (1140 terms, d=17).
-        features = values[..., 0, self.multi_indices[:, 0]]
-        for dim in range(1, self.action_dim):
-            features = features * values[..., dim, self.multi_indices[:, dim]]
-        return features
+        self._check_actions(actions)
+        if actions.ndim != 3 or coefficients.shape != (actions.shape[0], self.n_features):
+            raise ValueError(
+                f"value_and_gradient expects coefficients [B, {self.n_features}] and actions [B, M, {self.action_dim}], "
+                f"got {tuple(coefficients.shape)} and {tuple(actions.shape)}"
+            )
+        # The scaling multiplies each feature: fold it into the coefficients once.
+        return self._value_and_gradient(coefficients * self.scale, actions.to(self.scale.dtype))
+
+    def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
+        raise NotImplementedError
+
+    def _value_and_gradient(self, coefficients: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        raise NotImplementedError
 
     def extra_repr(self) -> str:
         return f"action_dim={self.action_dim}, rank={self.rank}, scale_power={self.scale_power}, n_features={self.n_features}"
 
 
-class PolynomialBasis(ActionBasis):
+class ProductBasis(ActionBasis):
+    """
+    A basis of products of 1-D functions, ``prod_j p_{c_j}(a_j)`` with ``p_0 = 1`` (polynomial and Legendre).
+
+    A term of total degree ``<= rank`` has at most ``rank`` non-constant factors, so each term is built from those
+    factors alone ("slots"; a term with fewer is padded with a constant 1), not from a product over all ``d``
+    dimensions: ``rank`` row gathers of ``[n_terms, N]`` from a ``[d * (rank + 1), N]`` table of 1-D values, whatever
+    ``d`` is (Humanoid: 3 factors per term instead of 17).
+    """
+
+    factor_rows: th.Tensor
+    factor_dims: th.Tensor
+
+    def __init__(self, action_dim: int, rank: int = 3, scale_power: float = 2.0):
+        super().__init__(action_dim, rank, scale_power)
+        rows = th.zeros(self.n_terms, self.rank, dtype=th.long)  # row 0 is p_0(a_0) = 1: the padding
+        dims = th.zeros(self.n_terms, self.rank, dtype=th.long)
+        for term, exponents in enumerate(self.multi_indices.tolist()):
+            factors = [(dim, degree) for dim, degree in enumerate(exponents) if degree > 0]
+            for slot, (dim, degree) in enumerate(factors):
+                rows[term, slot] = dim * (self.rank + 1) + degree  # row of p_degree(a_dim) in the table
+                dims[term, slot] = dim
+        self.register_buffer("factor_rows", rows, persistent=False)  # [n_terms, rank]
+        self.register_buffer("factor_dims", dims, persistent=False)  # [n_terms, rank]
+
+    def _one_dimensional(self, actions: th.Tensor, derivatives: bool = False) -> tuple[th.Tensor, th.Tensor | None]:
+        """
+        ``p_n(a_j)`` for ``n = 0 .. rank``, and, with ``derivatives``, ``p_n'(a_j)`` (else ``None``), laid out as the
+        table the factors are gathered from: row ``j * (rank + 1) + n`` holds ``p_n(a_j)`` for every action.
+
+        :param actions: ``[d, N]`` (one row per dimension)
+        :return: ``[d * (rank + 1), N]`` each
+        """
+        raise NotImplementedError
+
+    def _table(self, rows: list[th.Tensor]) -> th.Tensor:
+        """``rank + 1`` tensors ``[d, N]`` (degree ``n`` in each) -> ``[d * (rank + 1), N]``"""
+        stacked = th.stack(rows, dim=1)  # [d, rank + 1, N]
+        return stacked.view(self.action_dim * (self.rank + 1), -1)
+
+    def _gather(self, table: th.Tensor, slot: int) -> th.Tensor:
+        """The factor in ``slot`` of every term: ``[n_terms, N]`` (whole rows, so a fast copy)."""
+        return table.index_select(0, self.factor_rows[:, slot])
+
+    def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
+        leading = actions.shape[:-1]
+        table, _ = self._one_dimensional(actions.reshape(-1, self.action_dim).T)
+        product = self._gather(table, 0)  # [n_terms, N]
+        for slot in range(1, self.rank):
+            product = product * self._gather(table, slot)
+        return product.T.reshape(*leading, self.n_terms)  # a transposed view for 2-D actions: the GEMM takes it as is
+
+    def _value_and_gradient(self, coefficients: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        batch_size, n_actions, _ = actions.shape
+        table, derivative_table = self._one_dimensional(actions.reshape(-1, self.action_dim).T, derivatives=True)
+        assert derivative_table is not None
+        factors = th.stack([self._gather(table, slot) for slot in range(self.rank)], dim=1)  # [n_terms, rank, N]
+        factor_derivatives = th.stack([self._gather(derivative_table, slot) for slot in range(self.rank)], dim=1)
+        # d/da_k prod_s f_s = f_k' prod_{s != k} f_s: the other slots' product from prefix and suffix products
+        ones = th.ones_like(factors[:, :1])
+        before = th.cat([ones, factors[:, :-1]], dim=1).cumprod(dim=1)
+        after = th.cat([factors[:, 1:], ones], dim=1).flip(1).cumprod(dim=1).flip(1)
+        per_action = coefficients.T.repeat_interleave(n_actions, dim=1)  # [n_terms, N]: each state's, M times
+        value = (per_action * before[:, -1] * factors[:, -1]).sum(dim=0)  # [N]
+        slot_gradients = per_action.unsqueeze(1) * factor_derivatives * before * after  # [n_terms, rank, N]
+        # Each slot belongs to one dimension (a padding slot adds 0 to dimension 0: p_0' = 0)
+        gradient = th.zeros(self.action_dim, value.shape[0], dtype=value.dtype, device=value.device)
+        gradient.index_add_(0, self.factor_dims.reshape(-1), slot_gradients.reshape(self.n_terms * self.rank, -1))
+        return value.view(batch_size, n_actions), gradient.T.reshape(batch_size, n_actions, self.action_dim)
+
+
+class PolynomialBasis(ProductBasis):
     """
     Polynomial basis (Eq. 4): the monomials ``prod_j a_j^{c_j}`` with ``sum(c) <= rank``.
 
@@ -139,14 +207,18 @@ class PolynomialBasis(ActionBasis):
 
     name = "polynomial"
 
-    def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
+    def _one_dimensional(self, actions: th.Tensor, derivatives: bool = False) -> tuple[th.Tensor, th.Tensor | None]:
         powers = [th.ones_like(actions), actions]
         for _ in range(2, self.rank + 1):
             powers.append(powers[-1] * actions)
-        return self._product_over_dimensions(th.stack(powers, dim=-1))  # [..., d, rank + 1] -> [..., n_terms]
+        if not derivatives:
+            return self._table(powers), None
+        # d/da a^n = n a^(n-1)
+        slopes = [th.zeros_like(actions)] + [degree * powers[degree - 1] for degree in range(1, self.rank + 1)]
+        return self._table(powers), self._table(slopes)
 
 
-class LegendreBasis(ActionBasis):
+class LegendreBasis(ProductBasis):
     """
     Legendre basis (Eq. 5): products ``prod_j P_{c_j}(a_j)`` of the standard Legendre polynomials,
     orthogonal on ``[-1, 1]^d`` and bounded by 1 there (``P_n(1) = 1``), as in the paper's appendix.
@@ -158,12 +230,18 @@ class LegendreBasis(ActionBasis):
 
     name = "legendre"
 
-    def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
+    def _one_dimensional(self, actions: th.Tensor, derivatives: bool = False) -> tuple[th.Tensor, th.Tensor | None]:
         # Bonnet's recursion: (n + 1) P_{n+1}(x) = (2n + 1) x P_n(x) - n P_{n-1}(x)
         legendre = [th.ones_like(actions), actions]
         for n in range(1, self.rank):
             legendre.append(((2 * n + 1) * actions * legendre[n] - n * legendre[n - 1]) / (n + 1))
-        return self._product_over_dimensions(th.stack(legendre, dim=-1))
+        if not derivatives:
+            return self._table(legendre), None
+        # P'_{n+1} = P'_{n-1} + (2n + 1) P_n, from P'_0 = 0 and P'_1 = 1
+        slopes = [th.zeros_like(actions), th.ones_like(actions)]
+        for n in range(1, self.rank):
+            slopes.append(slopes[n - 1] + (2 * n + 1) * legendre[n])
+        return self._table(legendre), self._table(slopes)
 
 
 class FourierBasis(ActionBasis):
@@ -184,9 +262,59 @@ class FourierBasis(ActionBasis):
     def _expand_scale(self, scale: th.Tensor) -> th.Tensor:
         return th.cat([scale, scale])
 
+    def _frequencies(self, dtype: th.dtype) -> th.Tensor:
+        """``pi / L * c`` for each multi-index, ``[n_terms, d]``."""
+        return (math.pi / self.action_range) * self.multi_indices.to(dtype)
+
     def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
-        phases = (math.pi / self.action_range) * (actions @ self.multi_indices.to(actions.dtype).T)  # [..., n_terms]
+        phases = actions @ self._frequencies(actions.dtype).T  # [..., n_terms]
         return th.cat([th.cos(phases), th.sin(phases)], dim=-1)
+
+    def _value_and_gradient(self, coefficients: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        frequencies = self._frequencies(actions.dtype)
+        phases = actions @ frequencies.T  # [B, M, n_terms]
+        cos, sin = th.cos(phases), th.sin(phases)
+        cos_coefficients, sin_coefficients = coefficients.unsqueeze(1).chunk(2, dim=-1)  # [B, 1, n_terms] each
+        value = (cos * cos_coefficients + sin * sin_coefficients).sum(dim=-1)
+        # d cos(w . a) / da = -sin(w . a) w and d sin(w . a) / da = cos(w . a) w
+        gradient = (cos * sin_coefficients - sin * cos_coefficients) @ frequencies  # [B, M, d]
+        return value, gradient
+
+
+# --- Eqs. 3-5: Q is the dot product of coefficients and basis features, in three layouts -------------------
+
+
+def evaluate_shared(coefficients: th.Tensor, features: th.Tensor) -> th.Tensor:
+    """
+    Q for one candidate set shared by the whole batch: a single GEMM.
+
+    :param coefficients: ``[..., B, F]``
+    :param features: ``[K, F]``
+    :return: ``[..., B, K]``
+    """
+    return coefficients @ features.T
+
+
+def evaluate_paired(coefficients: th.Tensor, features: th.Tensor) -> th.Tensor:
+    """
+    Q for one action per state.
+
+    :param coefficients: ``[..., B, F]``
+    :param features: ``[B, F]``
+    :return: ``[..., B]``
+    """
+    return (coefficients * features).sum(dim=-1)
+
+
+def evaluate_per_state(coefficients: th.Tensor, features: th.Tensor) -> th.Tensor:
+    """
+    Q for a separate candidate set per state (a batched matrix-vector product).
+
+    :param coefficients: ``[..., B, F]``
+    :param features: ``[B, K, F]``
+    :return: ``[..., B, K]``
+    """
+    return (features @ coefficients.unsqueeze(-1)).squeeze(-1)
 
 
 BASES: dict[str, type[ActionBasis]] = {basis.name: basis for basis in (LegendreBasis, PolynomialBasis, FourierBasis)}

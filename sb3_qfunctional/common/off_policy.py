@@ -19,9 +19,10 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 
+from sb3_qfunctional.common.action_optimizers import make_action_optimizer
 from sb3_qfunctional.common.policies import (
     CnnPolicy,
     CoefficientNetwork,
@@ -30,10 +31,28 @@ from sb3_qfunctional.common.policies import (
     QFunctionalPolicy,
     check_policy_kwargs,
 )
-from sb3_qfunctional.common.validation import check_finite_number, check_positive_int
+from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int
 from sb3_qfunctional.common.selection import boltzmann_entropy, combine_critics_min, soft_value
 
 SelfBaseQFunctional = TypeVar("SelfBaseQFunctional", bound="BaseQFunctional")
+
+#: Policy keyword arguments that the algorithm sets from its own keywords (policy key -> algorithm keyword).
+ALGORITHM_POLICY_KWARGS = {
+    "n_action_samples": "n_action_samples",
+    "temperature": "ent_coef",
+    "target_network": "target_network",
+    "action_optimizer": "action_optimizer",
+    "action_optimizer_kwargs": "action_optimizer_kwargs",
+}
+
+
+def concatenate_observations(first: PyTorchObs, second: PyTorchObs) -> PyTorchObs:
+    """Two observation batches as one (along the batch dimension), for tensors or dicts of tensors."""
+    if isinstance(first, dict):
+        assert isinstance(second, dict)
+        return {key: th.cat([first[key], second[key]]) for key in first}
+    assert isinstance(second, th.Tensor)
+    return th.cat([first, second])
 
 
 def check_action_space(action_space: spaces.Space) -> spaces.Box:
@@ -129,6 +148,19 @@ class BaseQFunctional(OffPolicyAlgorithm):
         (see ``default_target_entropy``), resolved when the model is built (it does not follow a later change of
         ``n_action_samples``). Entropies are differential, estimated from the candidates (see
         ``selection.boltzmann_entropy``).
+    :param target_network: ``True`` (default): targets come from a Polyak-averaged copy of the coefficient networks.
+        ``False``, as in CrossQ: no target network and no Polyak update (``tau`` is unused); the next states'
+        coefficients come from the online networks, in the same forward pass as the current states (so that batch
+        renormalisation, ``policy_kwargs=dict(normalization="batch_renorm")``, normalises both with the same batch
+        statistics), and are not differentiated.
+    :param action_optimizer: ``None`` (default): act with the best of the ``n_action_samples`` uniform samples.
+        ``"cem"`` or ``"gradient"``: refine the best few samples of each state (see ``common.action_optimizers``);
+        the shared-sample GEMM stays the first stage. Not available with ``ent_coef``, whose policy is a Boltzmann
+        draw rather than a maximum.
+    :param action_optimizer_kwargs: the optimizer's settings: ``n_samples``, ``n_elites``, ``n_iterations``,
+        ``min_std`` (``"cem"``); ``n_starts``, ``n_iterations``, ``step_size`` (``"gradient"``); and, for both,
+        ``refine_targets`` (default ``False``): also refine the maximiser of each next state's target Q, whose value
+        then joins the sampled ones before the max or top-n mean
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
         If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
@@ -153,7 +185,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
     default_n_critics: ClassVar[int] = 1
     policy: QFunctionalPolicy
     q_net: CoefficientNetwork
-    q_net_target: CoefficientNetwork
+    q_net_target: CoefficientNetwork | None
 
     def __init__(
         self,
@@ -173,6 +205,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
         n_bootstrap_samples: int = 1000,
         ent_coef: float | str | None = None,
         target_entropy: float | str = "auto",
+        target_network: bool = True,
+        action_optimizer: str | None = None,
+        action_optimizer_kwargs: dict[str, Any] | None = None,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -192,10 +227,24 @@ class BaseQFunctional(OffPolicyAlgorithm):
         exploration_noise = check_finite_number("exploration_noise", exploration_noise, minimum=0.0)
         parse_ent_coef(ent_coef)
         check_target_entropy(target_entropy)
+        self.target_network = check_bool("target_network", target_network)
+        optimizer = make_action_optimizer(action_optimizer, action_optimizer_kwargs)
+        if optimizer is not None and ent_coef is not None:
+            raise ValueError(
+                f"action_optimizer={action_optimizer!r} refines a maximum, but with ent_coef={ent_coef!r} the policy is "
+                "a Boltzmann draw and the target a soft value: use one or the other"
+            )
+        if optimizer is not None and optimizer.refine_targets and optimizer.n_candidates_needed > self.n_bootstrap_samples:
+            raise ValueError(
+                f"{optimizer} refines the best {optimizer.n_candidates_needed} bootstrap samples, more than "
+                f"n_bootstrap_samples={self.n_bootstrap_samples}"
+            )
+        self.action_optimizer = action_optimizer
+        self.action_optimizer_kwargs = action_optimizer_kwargs
         policy_kwargs = {} if policy_kwargs is None else dict(policy_kwargs)
-        for key in ("n_action_samples", "temperature"):
+        for key, owner in ALGORITHM_POLICY_KWARGS.items():
             if key in policy_kwargs:
-                raise ValueError(f"{key} is set by the algorithm (n_action_samples, ent_coef), not in policy_kwargs")
+                raise ValueError(f"{key} is set by the algorithm ({owner}), not in policy_kwargs")
         if env is not None:
             env = maybe_make_env(env, verbose)
             action_space = check_action_space(env.action_space)
@@ -279,6 +328,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
             "n_critics": self.default_n_critics,
             **user_policy_kwargs,
             "n_action_samples": self.n_action_samples,
+            "target_network": self.target_network,
+            "action_optimizer": self.action_optimizer,
+            "action_optimizer_kwargs": self.action_optimizer_kwargs,
         }
         try:
             super()._setup_model()
@@ -290,11 +342,15 @@ class BaseQFunctional(OffPolicyAlgorithm):
             shape = cast(tuple[int, ...], self.action_space.shape)
             self.action_noise = NormalActionNoise(mean=np.zeros(shape), sigma=np.full(shape, self.exploration_noise))
         self._create_aliases()
-        # Listed once, instead of walking the modules for .parameters() on every update.
-        self._polyak_params = list(self.q_net.parameters())
-        self._polyak_target_params = list(self.q_net_target.parameters())
-        self.batch_norm_stats = get_parameters_by_name(self.q_net, ["running_"])
-        self.batch_norm_stats_target = get_parameters_by_name(self.q_net_target, ["running_"])
+        # Listed once, instead of walking the modules for .parameters() on every update (empty: no target network).
+        self._polyak_params, self._polyak_target_params = [], []
+        self.batch_norm_stats, self.batch_norm_stats_target = [], []
+        if self.q_net_target is not None:
+            self._polyak_params = list(self.q_net.parameters())
+            self._polyak_target_params = list(self.q_net_target.parameters())
+            # Running statistics of BatchNorm ("running_") and of sb3-contrib's BatchRenorm ("ra_"), copied each update
+            self.batch_norm_stats = get_parameters_by_name(self.q_net, ["running_", "ra_mean", "ra_var"])
+            self.batch_norm_stats_target = get_parameters_by_name(self.q_net_target, ["running_", "ra_mean", "ra_var"])
 
     def _setup_ent_coef(self) -> None:
         """The temperature of the soft variant: a fixed tensor, or a learned ``log tau`` with its optimizer (as SAC)."""
@@ -360,15 +416,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             temperature = self._current_temperature()
 
+            coefficients, next_coefficients = self._coefficients(replay_data.observations, replay_data.next_observations)
             with th.no_grad():
-                # One candidate set shared by the whole batch: target Q is one GEMM [n_critics, B, F] @ [F, K].
-                _, candidate_features = self.policy.sample_candidates(self.n_bootstrap_samples)  # [K, F]
-                next_coefficients = self.q_net_target(replay_data.next_observations)  # [n_critics, B, F]
-                next_q_values = self.policy.evaluate_shared(next_coefficients, candidate_features)  # [n_critics, B, K]
-                next_values = self._state_value(next_q_values, temperature).unsqueeze(1)  # [B, 1]
+                next_values = self._next_state_values(next_coefficients, temperature).unsqueeze(1)  # [B, 1]
                 target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values  # [B, 1]
 
-            coefficients = self.q_net(replay_data.observations)  # [n_critics, B, F]
             action_features = self.policy.basis(replay_data.actions)  # [B, F]
             current_q_values = self.policy.evaluate_paired(coefficients, action_features)  # [n_critics, B]
             # Sum over critics of each critic's MSE, as SB3's TD3 does.
@@ -378,9 +430,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
             loss.backward()
             self.policy.optimizer.step()
 
-            polyak_update(self._polyak_params, self._polyak_target_params, self.tau)
-            # Copy running stats, see SB3 GH issue #996
-            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+            if self.q_net_target is not None:
+                polyak_update(self._polyak_params, self._polyak_target_params, self.tau)
+                # Copy running stats, see SB3 GH issue #996
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
 
             losses.append(loss.detach())
             q_means.append(current_q_values.detach().mean())
@@ -409,6 +462,45 @@ class BaseQFunctional(OffPolicyAlgorithm):
             self.logger.record("train/ent_coef", th.stack(ent_coefs).mean().item())
         if ent_coef_losses:
             self.logger.record("train/ent_coef_loss", th.stack(ent_coef_losses).mean().item())
+
+    def _coefficients(self, observations: PyTorchObs, next_observations: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+        """
+        The coefficients at the batch's states (differentiable) and at its next states (not).
+
+        With a target network, the next states go through it. Without one (CrossQ), both batches go through the
+        online network in one forward pass, so that batch renormalisation normalises them with the same statistics;
+        the next-state half is detached.
+
+        :return: ``[n_critics, B, F]`` each
+        """
+        if self.q_net_target is not None:
+            with th.no_grad():
+                next_coefficients = self.q_net_target(next_observations)
+            return self.q_net(observations), next_coefficients
+        joint = self.q_net(concatenate_observations(observations, next_observations))  # [n_critics, 2B, F]
+        coefficients, next_coefficients = joint.chunk(2, dim=1)
+        return coefficients, next_coefficients.detach()
+
+    def _next_state_values(self, next_coefficients: th.Tensor, temperature: th.Tensor | None) -> th.Tensor:
+        """
+        The bootstrapped value of each next state from ``n_bootstrap_samples`` shared candidates, and, when the action
+        optimizer refines targets, the refined maximiser of each state as one more candidate.
+
+        :param next_coefficients: ``[n_critics, B, F]``
+        :return: ``[B]``
+        """
+        # One candidate set shared by the whole batch: target Q is one GEMM [n_critics, B, F] @ [F, K].
+        candidates, candidate_features = self.policy.sample_candidates(self.n_bootstrap_samples)  # [K, d], [K, F]
+        next_q_values = self.policy.evaluate_shared(next_coefficients, candidate_features)  # [n_critics, B, K]
+        optimizer = self.policy.action_optimizer
+        if optimizer is not None and optimizer.refine_targets:
+            # Refined for the mean of the critics (the Q of their mean coefficients), as acting is
+            mean_coefficients = next_coefficients.mean(dim=0)  # [B, F]
+            mean_q_values = self.policy.evaluate_shared(mean_coefficients, candidate_features)  # [B, K]
+            refined, _ = optimizer.refine(mean_coefficients, self.policy.basis, candidates, mean_q_values)  # [B, d]
+            refined_q_values = self.policy.evaluate_paired(next_coefficients, self.policy.basis(refined))  # [n_critics, B]
+            next_q_values = th.cat([next_q_values, refined_q_values.unsqueeze(-1)], dim=-1)  # [n_critics, B, K + 1]
+        return self._state_value(next_q_values, temperature)
 
     def _policy_entropy(self, coefficients: th.Tensor, temperature: th.Tensor) -> th.Tensor:
         """

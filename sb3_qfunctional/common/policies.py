@@ -9,8 +9,7 @@ Shapes to keep in view::
     Q = coefficients @ features.T                          -> [n_critics, B, K]   (one GEMM, K shared by the batch)
 """
 
-import itertools
-import math
+import warnings
 from typing import Any, cast
 
 import numpy as np
@@ -27,8 +26,10 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_qfunctional.common.action_bank import DEFAULT_BANK_MEMORY_MB, ActionBank, resolve_bank_size
-from sb3_qfunctional.common.bases import ActionBasis, make_basis
+from sb3_qfunctional.common.action_optimizers import ActionOptimizer, make_action_optimizer
+from sb3_qfunctional.common.bases import ActionBasis, evaluate_paired, evaluate_per_state, evaluate_shared, make_basis
 from sb3_qfunctional.common.selection import boltzmann_index, greedy_index
+from sb3_qfunctional.common.torch_layers import NORMALIZATIONS, EnsembleMLP
 from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int
 
 DEFAULT_BASIS = "legendre"
@@ -74,6 +75,7 @@ def check_policy_kwargs(action_space: spaces.Box, policy_kwargs: dict[str, Any],
     )
     check_positive_int("n_critics", policy_kwargs.get("n_critics", 1))
     check_network(policy_kwargs.get("net_arch"), policy_kwargs.get("activation_fn", nn.Tanh))
+    check_normalization(policy_kwargs.get("normalization"), policy_kwargs.get("normalization_kwargs"))
 
 
 def bank_size_for(
@@ -91,94 +93,49 @@ def check_network(net_arch: Any, activation_fn: Any) -> list[int]:
     """
     Validate the coefficient network's architecture; returns ``net_arch`` as a list (``[256, 256]`` for ``None``).
 
-    :param net_arch: a list of positive hidden-layer sizes (the coefficient networks are the only networks, so SB3's
-        ``dict(pi=..., qf=...)`` form does not apply)
+    :param net_arch: a list of positive hidden-layer sizes, or SB3's actor-critic form ``dict(pi=[...], qf=[...])``
+        as TD3, SAC and CrossQ configurations write it: ``qf`` sizes the coefficient networks, and a ``pi`` is
+        ignored with a warning (there is no actor)
     :param activation_fn: an ``nn.Module`` class such as ``nn.Tanh``
     """
     if net_arch is None:
         net_arch = [256, 256]
-    if isinstance(net_arch, dict) or not isinstance(net_arch, list | tuple):
-        raise ValueError(f"net_arch must be a list of hidden layer sizes (there is no actor), got {net_arch!r}")
+    if isinstance(net_arch, dict):
+        unknown = sorted(set(net_arch) - {"pi", "qf"})
+        if unknown or "qf" not in net_arch:
+            raise ValueError(
+                f"net_arch as a dict must have a 'qf' entry (the coefficient networks) and at most a 'pi' entry, "
+                f"got {net_arch!r}"
+            )
+        if net_arch.get("pi"):
+            warnings.warn(
+                f"net_arch['pi']={net_arch['pi']} is ignored: a Q-functional has no actor network; "
+                f"net_arch['qf']={net_arch['qf']} sizes the coefficient networks",
+                UserWarning,
+                stacklevel=3,
+            )
+        net_arch = net_arch["qf"]
+    if not isinstance(net_arch, list | tuple):
+        raise ValueError(f"net_arch must be a list of hidden layer sizes (or dict(qf=[...])), got {net_arch!r}")
     layers = [check_positive_int("each net_arch layer size", size) for size in net_arch]
     if not (isinstance(activation_fn, type) and issubclass(activation_fn, nn.Module)):
         raise ValueError(f"activation_fn must be an nn.Module class such as nn.Tanh, got {activation_fn!r}")
     return layers
 
 
-class EnsembleLinear(nn.Module):
-    """
-    ``n_members`` independent linear layers evaluated as one batched matrix product.
-
-    Weights are ``[n_members, in_features, out_features]`` and each member is initialised like ``nn.Linear``.
-    Measured on a 2-core CPU (2 threads), forward + backward of two tanh MLPs 11 -> 256 -> 256 -> 20 at batch 512
-    took 2.4 ms this way against 3.5 ms as two separate ``nn.Sequential``.
-
-    :param n_members: number of independent layers (critics)
-    :param in_features: input size
-    :param out_features: output size
-    """
-
-    def __init__(self, n_members: int, in_features: int, out_features: int):
-        super().__init__()
-        self.n_members = n_members
-        self.in_features = in_features
-        self.out_features = out_features
-        bound = 1.0 / math.sqrt(in_features) if in_features > 0 else 0.0
-        # nn.Linear's default init (kaiming_uniform with a=sqrt(5)) is U(-1/sqrt(in), 1/sqrt(in)) for weight and bias
-        self.weight = nn.Parameter(th.empty(n_members, in_features, out_features).uniform_(-bound, bound))
-        self.bias = nn.Parameter(th.empty(n_members, 1, out_features).uniform_(-bound, bound))
-
-    def forward(self, inputs: th.Tensor) -> th.Tensor:
-        """
-        :param inputs: ``[n_members, B, in_features]``
-        :return: ``[n_members, B, out_features]``
-        """
-        return th.baddbmm(self.bias, inputs, self.weight)
-
-    def member_forward(self, inputs: th.Tensor, member: int) -> th.Tensor:
-        """
-        One member only.
-
-        :param inputs: ``[B, in_features]``
-        :return: ``[B, out_features]``
-        """
-        return th.addmm(self.bias[member, 0], inputs, self.weight[member])
-
-    def extra_repr(self) -> str:
-        return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
-
-
-class EnsembleMLP(nn.Module):
-    """
-    ``n_members`` independent MLPs of the same shape (like SB3's ``create_mlp``), evaluated together.
-
-    :param n_members: number of MLPs
-    :param input_dim: input size
-    :param output_dim: output size
-    :param net_arch: hidden layer sizes
-    :param activation_fn: activation after each hidden layer
-    """
-
-    def __init__(self, n_members: int, input_dim: int, output_dim: int, net_arch: list[int], activation_fn: type[nn.Module]):
-        super().__init__()
-        sizes = [input_dim, *net_arch, output_dim]
-        self.layers = nn.ModuleList([EnsembleLinear(n_members, a, b) for a, b in itertools.pairwise(sizes)])
-        self.activations = nn.ModuleList([activation_fn() for _ in net_arch])
-
-    def forward(self, inputs: th.Tensor) -> th.Tensor:
-        """``[n_members, B, input_dim]`` -> ``[n_members, B, output_dim]``"""
-        hidden = inputs
-        for layer, activation in zip(self.layers, self.activations, strict=False):
-            hidden = activation(layer(hidden))
-        return self.layers[-1](hidden)
-
-    def member_forward(self, inputs: th.Tensor, member: int) -> th.Tensor:
-        """``[B, input_dim]`` -> ``[B, output_dim]`` for one member."""
-        layers = cast(list[EnsembleLinear], list(self.layers))
-        hidden = inputs
-        for layer, activation in zip(layers, self.activations, strict=False):
-            hidden = activation(layer.member_forward(hidden, member))
-        return layers[-1].member_forward(hidden, member)
+def check_normalization(normalization: Any, normalization_kwargs: Any) -> None:
+    """Raise a ``ValueError`` unless ``normalization`` is ``None`` or one of ``NORMALIZATIONS`` with dict settings."""
+    if normalization is not None and normalization not in NORMALIZATIONS:
+        raise ValueError(f"Unknown normalization {normalization!r}: use None or one of {list(NORMALIZATIONS)}")
+    if normalization_kwargs is not None and not isinstance(normalization_kwargs, dict):
+        raise ValueError(f"normalization_kwargs must be a dict or None, got {normalization_kwargs!r}")
+    if normalization is None and normalization_kwargs:
+        raise ValueError(f"normalization_kwargs={normalization_kwargs} were given without a normalization")
+    if normalization is not None:
+        try:  # the layer's own constructor is the one list of its settings
+            EnsembleMLP(1, 1, 1, [1], nn.Tanh, normalization, normalization_kwargs)
+        except TypeError as error:
+            raise ValueError(f"normalization_kwargs={normalization_kwargs} for {normalization!r}: {error}") from None
 
 
 class CoefficientNetwork(BaseModel):
@@ -198,6 +155,8 @@ class CoefficientNetwork(BaseModel):
     :param features_extractor_class: Features extractor to use
     :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
     :param normalize_images: Whether to normalize images or not, dividing by 255.0
+    :param normalization: ``None``, ``"layer_norm"`` or ``"batch_renorm"`` in the MLPs (see ``EnsembleMLP``)
+    :param normalization_kwargs: settings of the normalisation layers
     """
 
     def __init__(
@@ -212,6 +171,8 @@ class CoefficientNetwork(BaseModel):
         features_extractor_class: type[BaseFeaturesExtractor],
         features_extractor_kwargs: dict[str, Any] | None,
         normalize_images: bool,
+        normalization: str | None = None,
+        normalization_kwargs: dict[str, Any] | None = None,
     ):
         super().__init__(
             observation_space,
@@ -226,7 +187,9 @@ class CoefficientNetwork(BaseModel):
         extractors = [self.make_features_extractor() for _ in range(n_extractors)]
         self.features_extractors = nn.ModuleList(extractors)
         features_dim = extractors[0].features_dim
-        self.coefficient_net = EnsembleMLP(n_critics, features_dim, n_features, net_arch, activation_fn)
+        self.coefficient_net = EnsembleMLP(
+            n_critics, features_dim, n_features, net_arch, activation_fn, normalization, normalization_kwargs
+        )
 
     def forward(self, obs: PyTorchObs) -> th.Tensor:
         """
@@ -264,8 +227,14 @@ class QFunctionalPolicy(BasePolicy):
     :param rank: maximal total degree of the basis terms (named bases only)
     :param scale_power: each basis term is divided by ``||c||^scale_power`` (named bases only; default 2,
         as in the authors' code)
-    :param net_arch: hidden layers of each coefficient network (default ``[256, 256]``, paper Table 2)
+    :param net_arch: hidden layers of each coefficient network (default ``[256, 256]``, paper Table 2), or SB3's
+        ``dict(pi=[...], qf=[...])``: ``qf`` is used, a ``pi`` is ignored with a warning (there is no actor)
     :param activation_fn: activation function (default ``nn.Tanh``, paper Table 2)
+    :param normalization: ``None`` (default, the paper's networks), ``"layer_norm"`` (after each hidden linear
+        layer, before its activation) or ``"batch_renorm"`` (sb3-contrib's ``BatchRenorm1d`` before every linear
+        layer, as in CrossQ's critic; ``predict`` uses its running statistics)
+    :param normalization_kwargs: settings of the normalisation layers: ``eps`` for ``"layer_norm"``; ``momentum``,
+        ``eps`` and ``warmup_steps`` for ``"batch_renorm"`` (``BatchRenorm1d``'s defaults: 0.01, 0.001, 100,000)
     :param n_critics: number of coefficient networks (critics)
     :param n_action_samples: candidates evaluated to pick an action. ``predict(deterministic=True)`` uses a
         fixed set of this many candidates saved with the policy; otherwise a fresh draw (``sample_candidates``).
@@ -288,11 +257,17 @@ class QFunctionalPolicy(BasePolicy):
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer.
         For Adam and AdamW, ``fused=True`` is added unless ``fused``, ``foreach`` or ``differentiable`` is given
         (pass ``fused=False`` on a device without a fused Adam kernel).
+    :param target_network: keep a target copy of the coefficient networks (``False``: none, as in CrossQ; set by
+        the algorithm's ``target_network``)
+    :param action_optimizer: ``None``, ``"cem"`` or ``"gradient"``: refine the best sampled candidates of each
+        state when acting greedily (see ``action_optimizers``; set by the algorithm's keyword of the same name)
+    :param action_optimizer_kwargs: the optimizer's settings
     """
 
     action_space: spaces.Box
     q_net: CoefficientNetwork
-    q_net_target: CoefficientNetwork
+    q_net_target: CoefficientNetwork | None
+    action_optimizer: ActionOptimizer | None
     deterministic_candidates: th.Tensor
     deterministic_features: th.Tensor
     temperature: th.Tensor
@@ -305,8 +280,10 @@ class QFunctionalPolicy(BasePolicy):
         basis: str | ActionBasis = DEFAULT_BASIS,
         rank: int = DEFAULT_RANK,
         scale_power: float | None = None,
-        net_arch: list[int] | None = None,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.Tanh,
+        normalization: str | None = None,
+        normalization_kwargs: dict[str, Any] | None = None,
         n_critics: int = 1,
         n_action_samples: int = 1000,
         temperature: float = 0.0,
@@ -319,6 +296,9 @@ class QFunctionalPolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        target_network: bool = True,
+        action_optimizer: str | None = None,
+        action_optimizer_kwargs: dict[str, Any] | None = None,
     ):
         super().__init__(
             observation_space,
@@ -339,6 +319,16 @@ class QFunctionalPolicy(BasePolicy):
         self.basis = build_basis(basis, self.action_dim, rank, scale_power)
         self.net_arch = check_network(net_arch, activation_fn)
         self.activation_fn = activation_fn
+        check_normalization(normalization, normalization_kwargs)
+        self.normalization = normalization
+        self.normalization_kwargs = normalization_kwargs
+        self.target_network = check_bool("target_network", target_network)
+        self.action_optimizer = make_action_optimizer(action_optimizer, action_optimizer_kwargs)
+        if self.action_optimizer is not None and self.action_optimizer.n_candidates_needed > n_action_samples:
+            raise ValueError(
+                f"{self.action_optimizer} refines the best {self.action_optimizer.n_candidates_needed} sampled "
+                f"candidates, more than n_action_samples={n_action_samples}"
+            )
         self.n_critics = check_positive_int("n_critics", n_critics)
         self.n_action_samples = check_positive_int("n_action_samples", n_action_samples)
         self.bank_size = bank_size
@@ -380,9 +370,11 @@ class QFunctionalPolicy(BasePolicy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         self.q_net = self.make_coefficient_network()
-        self.q_net_target = self.make_coefficient_network()
-        self.q_net_target.load_state_dict(self.q_net.state_dict())
-        self.q_net_target.set_training_mode(False)
+        self.q_net_target = None
+        if self.target_network:
+            self.q_net_target = self.make_coefficient_network()
+            self.q_net_target.load_state_dict(self.q_net.state_dict())
+            self.q_net_target.set_training_mode(False)
         optimizer_kwargs = dict(self.optimizer_kwargs)
         user_choice = {"fused", "foreach", "differentiable"} & set(optimizer_kwargs)
         if self.optimizer_class in (th.optim.Adam, th.optim.AdamW) and not user_choice:
@@ -406,42 +398,15 @@ class QFunctionalPolicy(BasePolicy):
             features_extractor_class=self.features_extractor_class,
             features_extractor_kwargs=self.features_extractor_kwargs,
             normalize_images=self.normalize_images,
+            normalization=self.normalization,
+            normalization_kwargs=self.normalization_kwargs,
         ).to(self.device)
 
-    # --- Eqs. 3-5: Q is the dot product of coefficients and basis features, in three layouts ---------------
-
-    @staticmethod
-    def evaluate_shared(coefficients: th.Tensor, features: th.Tensor) -> th.Tensor:
-        """
-        Q for one candidate set shared by the whole batch: a single GEMM.
-
-        :param coefficients: ``[..., B, F]``
-        :param features: ``[K, F]``
-        :return: ``[..., B, K]``
-        """
-        return coefficients @ features.T
-
-    @staticmethod
-    def evaluate_paired(coefficients: th.Tensor, features: th.Tensor) -> th.Tensor:
-        """
-        Q for one action per state.
-
-        :param coefficients: ``[..., B, F]``
-        :param features: ``[B, F]``
-        :return: ``[..., B]``
-        """
-        return (coefficients * features).sum(dim=-1)
-
-    @staticmethod
-    def evaluate_per_state(coefficients: th.Tensor, features: th.Tensor) -> th.Tensor:
-        """
-        Q for a separate candidate set per state (a batched matrix-vector product).
-
-        :param coefficients: ``[..., B, F]``
-        :param features: ``[B, K, F]``
-        :return: ``[..., B, K]``
-        """
-        return (features @ coefficients.unsqueeze(-1)).squeeze(-1)
+    # Eqs. 3-5, in the three layouts of bases.py: one candidate set shared by the batch (one GEMM), one action per
+    # state, and one candidate set per state.
+    evaluate_shared = staticmethod(evaluate_shared)
+    evaluate_paired = staticmethod(evaluate_paired)
+    evaluate_per_state = staticmethod(evaluate_per_state)
 
     def q_values(
         self, obs: PyTorchObs | np.ndarray | dict[str, np.ndarray], actions: th.Tensor | np.ndarray, critic: int = 0
@@ -515,7 +480,9 @@ class QFunctionalPolicy(BasePolicy):
         The action for the mean of the critics (the mean of their Q is the Q of their mean coefficients, so this
         costs one GEMM whatever the number of critics): the best of the fixed candidates when ``deterministic``;
         otherwise the best of freshly drawn candidates (Eq. 6), or a Boltzmann draw among them when the
-        ``temperature`` is positive (Eq. 7).
+        ``temperature`` is positive (Eq. 7). An ``action_optimizer`` then refines the greedy choice; when
+        ``deterministic``, its random draws come from a generator seeded afresh on each call, so an observation
+        always gets the same action.
 
         :return: actions ``[B, d]`` in ``[-1, 1]``
         """
@@ -527,7 +494,11 @@ class QFunctionalPolicy(BasePolicy):
         q_values = self.evaluate_shared(coefficients, features)  # [B, K]
         if not deterministic and self.temperature.item() > 0:
             return candidates[boltzmann_index(q_values, self.temperature)]
-        return candidates[greedy_index(q_values)]
+        if self.action_optimizer is None:
+            return candidates[greedy_index(q_values)]
+        generator = th.Generator(device=coefficients.device).manual_seed(0) if deterministic else None
+        actions, _ = self.action_optimizer.refine(coefficients, self.basis, candidates, q_values, generator)
+        return actions
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -539,6 +510,8 @@ class QFunctionalPolicy(BasePolicy):
                 scale_power=self.scale_power,
                 net_arch=self.net_arch,
                 activation_fn=self.activation_fn,
+                normalization=self.normalization,
+                normalization_kwargs=self.normalization_kwargs,
                 n_critics=self.n_critics,
                 n_action_samples=self.n_action_samples,
                 temperature=float(self.temperature),
@@ -550,6 +523,9 @@ class QFunctionalPolicy(BasePolicy):
                 features_extractor_kwargs=self.features_extractor_kwargs,
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
+                target_network=self.target_network,
+                action_optimizer=None if self.action_optimizer is None else self.action_optimizer.name,
+                action_optimizer_kwargs=None if self.action_optimizer is None else self.action_optimizer.kwargs(),
             )
         )
         return data

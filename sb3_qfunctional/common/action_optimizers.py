@@ -1,0 +1,244 @@
+"""
+Action optimizers: refine the best of the uniformly sampled candidates of each state.
+
+Uniform sampling thins out with the action dimension (1000 samples are about 10 per dimension at d = 3, 3.2 at
+d = 6 and 1.5 at d = 17), so the best sample can be far from the maximiser of Q(s, .). The shared-sample GEMM stays
+the first stage: ``Q = coefficients @ features.T`` over ``K`` candidates shared by the batch. An optimizer then
+refines only a few of the best candidates of each state:
+
+- ``"cem"``: the cross-entropy method, as in QT-Opt: fit a Gaussian per state to the elite candidates, draw from it,
+  refit to the new elites, a few times.
+- ``"gradient"``: projected gradient ascent on ``Q(s, .)``, from the best few candidates. The basis gives
+  ``d features / d a`` in closed form (``ActionBasis.value_and_gradient``), so a step costs no pass through the
+  network.
+
+Each returns, per state, the best action it has evaluated, the starting candidate included: a refined action is
+never worse than the best sampled one, and it stays in ``[-1, 1]``.
+"""
+
+from typing import Any, ClassVar
+
+import torch as th
+
+from sb3_qfunctional.common.bases import ActionBasis, evaluate_per_state
+from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int
+
+
+def best_per_state(actions: th.Tensor, values: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The best of ``M`` actions of each state.
+
+    :param actions: ``[B, M, d]``
+    :param values: ``[B, M]``
+    :return: actions ``[B, d]`` and their values ``[B]``
+    """
+    values, index = values.max(dim=1)
+    return actions[th.arange(actions.shape[0], device=actions.device), index], values
+
+
+def top_candidates(candidates: th.Tensor, q_values: th.Tensor, n_best: int) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The ``n_best`` best shared candidates of each state, best first.
+
+    :param candidates: ``[K, d]``
+    :param q_values: ``[B, K]``
+    :return: actions ``[B, n_best, d]`` and their values ``[B, n_best]``
+    """
+    values, index = q_values.topk(n_best, dim=1)
+    return candidates[index], values
+
+
+class ActionOptimizer:
+    """
+    Base class: refine the best sampled candidates of each state, for one set of coefficients per state.
+
+    :param refine_targets: also refine the next-state actions that the bootstrapped targets are computed from (the
+        refined action's Q joins the sampled ones before the max / top-n); ``False`` refines only the actions taken
+    """
+
+    name: ClassVar[str] = ""
+    #: the keyword arguments of the optimizer (``action_optimizer_kwargs``), with their defaults
+    defaults: ClassVar[dict[str, Any]] = {}
+
+    def __init__(self, refine_targets: bool = False):
+        self.refine_targets = check_bool("refine_targets", refine_targets)
+
+    @property
+    def n_candidates_needed(self) -> int:
+        """How many sampled candidates the first stage must provide (its top few are refined)."""
+        raise NotImplementedError
+
+    def refine(
+        self,
+        coefficients: th.Tensor,
+        basis: ActionBasis,
+        candidates: th.Tensor,
+        q_values: th.Tensor,
+        generator: th.Generator | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param coefficients: ``[B, F]``, the Q-functional of each state
+        :param basis: the action basis the coefficients belong to
+        :param candidates: ``[K, d]``, the shared sampled candidates in ``[-1, 1]``
+        :param q_values: ``[B, K]``, their Q-values (``coefficients @ features.T``)
+        :param generator: random generator for the optimizers that draw samples (``None``: torch's global one)
+        :return: refined actions ``[B, d]`` in ``[-1, 1]`` and their Q-values ``[B]``, each at least the best
+            candidate's
+        """
+        raise NotImplementedError
+
+    def kwargs(self) -> dict[str, Any]:
+        """The settings, as given to ``make_action_optimizer``."""
+        return {key: getattr(self, key) for key in self.defaults}
+
+    def __repr__(self) -> str:
+        settings = ", ".join(f"{key}={value!r}" for key, value in self.kwargs().items())
+        return f"{type(self).__name__}({settings})"
+
+
+class CEMOptimizer(ActionOptimizer):
+    """
+    The cross-entropy method (QT-Opt's defaults: 64 samples, 6 elites, 2 iterations). The first Gaussian of each state
+    is fitted to its ``n_elites`` best shared candidates; each iteration draws ``n_samples`` actions from it (clipped
+    to ``[-1, 1]``), and refits it to the ``n_elites`` best of them.
+
+    :param n_samples: actions drawn per state and iteration
+    :param n_elites: how many of the best actions each Gaussian is fitted to (at most ``n_samples``)
+    :param n_iterations: refits
+    :param min_std: floor of the Gaussian's standard deviation in each dimension (so that it never collapses)
+    :param refine_targets: see ``ActionOptimizer``
+    """
+
+    name = "cem"
+    defaults: ClassVar[dict[str, Any]] = dict(
+        n_samples=64, n_elites=6, n_iterations=2, min_std=0.01, refine_targets=False
+    )
+
+    def __init__(
+        self,
+        n_samples: int = 64,
+        n_elites: int = 6,
+        n_iterations: int = 2,
+        min_std: float = 0.01,
+        refine_targets: bool = False,
+    ):
+        super().__init__(refine_targets)
+        self.n_samples = check_positive_int("n_samples", n_samples)
+        self.n_elites = check_positive_int("n_elites", n_elites)
+        self.n_iterations = check_positive_int("n_iterations", n_iterations)
+        self.min_std = check_finite_number("min_std", min_std, minimum=0.0, strictly=True)
+        if self.n_elites > self.n_samples:
+            raise ValueError(f"n_elites={n_elites} cannot exceed n_samples={n_samples} (the elites are the best samples)")
+
+    @property
+    def n_candidates_needed(self) -> int:
+        return self.n_elites
+
+    def refine(
+        self,
+        coefficients: th.Tensor,
+        basis: ActionBasis,
+        candidates: th.Tensor,
+        q_values: th.Tensor,
+        generator: th.Generator | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        elites, elite_values = top_candidates(candidates, q_values, self.n_elites)  # [B, E, d], [B, E]
+        best_action, best_value = elites[:, 0], elite_values[:, 0]  # [B, d], [B]
+        batch_size, action_dim = best_action.shape
+        for _ in range(self.n_iterations):
+            mean = elites.mean(dim=1, keepdim=True)  # [B, 1, d]
+            std = elites.std(dim=1, keepdim=True, correction=0).clamp(min=self.min_std)  # [B, 1, d]
+            noise = th.randn(
+                batch_size, self.n_samples, action_dim, generator=generator, device=mean.device, dtype=mean.dtype
+            )
+            samples = (mean + std * noise).clamp(-1.0, 1.0)  # [B, M, d]
+            values = evaluate_per_state(coefficients, basis(samples))  # [B, M]
+            elite_values, index = values.topk(self.n_elites, dim=1)
+            elites = samples.gather(1, index.unsqueeze(-1).expand(-1, -1, action_dim))
+            better = elite_values[:, 0] > best_value
+            best_action = th.where(better.unsqueeze(-1), elites[:, 0], best_action)
+            best_value = th.where(better, elite_values[:, 0], best_value)
+        return best_action, best_value
+
+
+class GradientAscentOptimizer(ActionOptimizer):
+    """
+    Projected gradient ascent on ``Q(s, .)`` from the ``n_starts`` best shared candidates of each state. Each step
+    moves ``step_size`` (in the ``[-1, 1]`` action units) along the normalised gradient, so the step does not depend
+    on the scale of Q, then clips to ``[-1, 1]``; a step that does not raise Q is not taken, and that start's step
+    size is halved (backtracking), so Q never falls along the way.
+
+    :param n_starts: candidates refined per state
+    :param n_iterations: gradient steps
+    :param step_size: length of the first step, in ``(0, 2]``
+    :param refine_targets: see ``ActionOptimizer``
+    """
+
+    name = "gradient"
+    defaults: ClassVar[dict[str, Any]] = dict(n_starts=4, n_iterations=10, step_size=0.1, refine_targets=False)
+
+    def __init__(self, n_starts: int = 4, n_iterations: int = 10, step_size: float = 0.1, refine_targets: bool = False):
+        super().__init__(refine_targets)
+        self.n_starts = check_positive_int("n_starts", n_starts)
+        self.n_iterations = check_positive_int("n_iterations", n_iterations)
+        self.step_size = check_finite_number("step_size", step_size, minimum=0.0, strictly=True)
+        if self.step_size > 2.0:
+            raise ValueError(f"step_size must be in (0, 2] (the width of the [-1, 1] action space), got {step_size!r}")
+
+    @property
+    def n_candidates_needed(self) -> int:
+        return self.n_starts
+
+    def refine(
+        self,
+        coefficients: th.Tensor,
+        basis: ActionBasis,
+        candidates: th.Tensor,
+        q_values: th.Tensor,
+        generator: th.Generator | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        actions, values = top_candidates(candidates, q_values, self.n_starts)  # [B, M, d], [B, M]
+        step = th.full_like(values, self.step_size)  # [B, M]
+        _, gradient = basis.value_and_gradient(coefficients, actions)  # [B, M, d]
+        for _ in range(self.n_iterations):
+            direction = gradient / gradient.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+            proposal = (actions + step.unsqueeze(-1) * direction).clamp(-1.0, 1.0)
+            proposal_values, proposal_gradient = basis.value_and_gradient(coefficients, proposal)
+            better = proposal_values > values
+            actions = th.where(better.unsqueeze(-1), proposal, actions)
+            values = th.where(better, proposal_values, values)
+            gradient = th.where(better.unsqueeze(-1), proposal_gradient, gradient)
+            step = th.where(better, step, step / 2)
+        return best_per_state(actions, values)
+
+
+ACTION_OPTIMIZERS: dict[str, type[ActionOptimizer]] = {
+    optimizer.name: optimizer for optimizer in (CEMOptimizer, GradientAscentOptimizer)
+}
+
+
+def make_action_optimizer(name: str | None, kwargs: dict[str, Any] | None = None) -> ActionOptimizer | None:
+    """
+    Build an action optimizer from the algorithm keywords ``action_optimizer`` and ``action_optimizer_kwargs``.
+
+    :param name: ``None`` (the best of the uniform samples, as in the paper), ``"cem"`` or ``"gradient"``
+    :param kwargs: the optimizer's settings (see ``CEMOptimizer`` and ``GradientAscentOptimizer``)
+    :return: the optimizer, or ``None``
+    """
+    kwargs = {} if kwargs is None else kwargs
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"action_optimizer_kwargs must be a dict or None, got {kwargs!r}")
+    if name is None:
+        if kwargs:
+            raise ValueError(f"action_optimizer_kwargs={kwargs} were given without an action_optimizer")
+        return None
+    if not isinstance(name, str) or name not in ACTION_OPTIMIZERS:
+        raise ValueError(f"Unknown action_optimizer {name!r}: use None or one of {sorted(ACTION_OPTIMIZERS)}")
+    optimizer_class = ACTION_OPTIMIZERS[name]
+    unknown = sorted(set(kwargs) - set(optimizer_class.defaults))
+    if unknown:
+        raise ValueError(
+            f"Unknown action_optimizer_kwargs {unknown} for action_optimizer={name!r}: "
+            f"it takes {sorted(optimizer_class.defaults)}"
+        )
+    return optimizer_class(**kwargs)

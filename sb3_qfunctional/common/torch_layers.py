@@ -1,0 +1,190 @@
+"""
+The layers of the coefficient networks: ``n_members`` independent MLPs (one per critic) evaluated as one batched
+product, with optional normalisation of their hidden layers (the critic tricks of CrossQ and DroQ).
+
+Shapes: every layer maps ``[n_members, B, in]`` to ``[n_members, B, out]``; the members never share parameters
+or normalisation statistics.
+"""
+
+import itertools
+import math
+from typing import Any, cast
+
+import torch as th
+from sb3_contrib.common.torch_layers import BatchRenorm1d
+from torch import nn
+from torch.nn import functional as F
+
+#: ``policy_kwargs["normalization"]`` choices (``None`` means no normalisation, as in the paper).
+NORMALIZATIONS = ("layer_norm", "batch_renorm")
+
+
+class EnsembleLinear(nn.Module):
+    """
+    ``n_members`` independent linear layers evaluated as one batched matrix product.
+
+    Weights are ``[n_members, in_features, out_features]`` and each member is initialised like ``nn.Linear``.
+    Measured on a 2-core CPU (2 threads), forward + backward of two tanh MLPs 11 -> 256 -> 256 -> 20 at batch 512
+    took 2.4 ms this way against 3.5 ms as two separate ``nn.Sequential``.
+
+    :param n_members: number of independent layers (critics)
+    :param in_features: input size
+    :param out_features: output size
+    """
+
+    def __init__(self, n_members: int, in_features: int, out_features: int):
+        super().__init__()
+        self.n_members = n_members
+        self.in_features = in_features
+        self.out_features = out_features
+        bound = 1.0 / math.sqrt(in_features) if in_features > 0 else 0.0
+        # nn.Linear's default init (kaiming_uniform with a=sqrt(5)) is U(-1/sqrt(in), 1/sqrt(in)) for weight and bias
+        self.weight = nn.Parameter(th.empty(n_members, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(th.empty(n_members, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, inputs: th.Tensor) -> th.Tensor:
+        """
+        :param inputs: ``[n_members, B, in_features]``
+        :return: ``[n_members, B, out_features]``
+        """
+        return th.baddbmm(self.bias, inputs, self.weight)
+
+    def member_forward(self, inputs: th.Tensor, member: int) -> th.Tensor:
+        """
+        One member only.
+
+        :param inputs: ``[B, in_features]``
+        :return: ``[B, out_features]``
+        """
+        return th.addmm(self.bias[member, 0], inputs, self.weight[member])
+
+    def extra_repr(self) -> str:
+        return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
+
+
+class EnsembleLayerNorm(nn.Module):
+    """
+    Layer normalisation over the features of each member, with a learned scale and shift per member.
+
+    :param n_members: number of members
+    :param n_features: size of the normalised (last) dimension
+    :param eps: added to the variance for numerical stability
+    """
+
+    def __init__(self, n_members: int, n_features: int, eps: float = 1e-5):
+        super().__init__()
+        self.n_features = n_features
+        self.eps = eps
+        self.weight = nn.Parameter(th.ones(n_members, 1, n_features))
+        self.bias = nn.Parameter(th.zeros(n_members, 1, n_features))
+
+    def forward(self, inputs: th.Tensor) -> th.Tensor:
+        """``[n_members, B, n_features]`` -> the same shape"""
+        return th.addcmul(self.bias, F.layer_norm(inputs, (self.n_features,), eps=self.eps), self.weight)
+
+
+class EnsembleBatchRenorm(nn.Module):
+    """
+    sb3-contrib's ``BatchRenorm1d`` (the layer of CrossQ) for ``n_members`` members: their features are laid side by
+    side, ``[B, n_members * n_features]``, so that each (member, feature) has its own batch statistics, running
+    statistics and affine parameters, exactly as one ``BatchRenorm1d`` per member would.
+
+    In training mode it normalises with the statistics of the batch (and, after ``warmup_steps``, renormalises towards
+    the running ones); in evaluation mode (``predict``, and a target network) with the running statistics.
+
+    :param n_members: number of members
+    :param n_features: features per member
+    :param kwargs: ``BatchRenorm1d``'s settings: ``momentum`` (0.01), ``eps`` (0.001), ``warmup_steps`` (100,000)
+    """
+
+    def __init__(self, n_members: int, n_features: int, **kwargs: Any):
+        super().__init__()
+        self.n_members = n_members
+        self.n_features = n_features
+        self.batch_renorm = BatchRenorm1d(n_members * n_features, **kwargs)
+
+    def forward(self, inputs: th.Tensor) -> th.Tensor:
+        """``[n_members, B, n_features]`` -> the same shape"""
+        batch_size = inputs.shape[1]
+        side_by_side = inputs.transpose(0, 1).reshape(batch_size, self.n_members * self.n_features)
+        normalised = self.batch_renorm(side_by_side)
+        return normalised.view(batch_size, self.n_members, self.n_features).transpose(0, 1)
+
+
+def make_normalization(normalization: str, n_members: int, n_features: int, kwargs: dict[str, Any]) -> nn.Module:
+    """One normalisation layer of the kind named (see ``NORMALIZATIONS``), with ``kwargs`` passed to it."""
+    layers: dict[str, type[nn.Module]] = {"layer_norm": EnsembleLayerNorm, "batch_renorm": EnsembleBatchRenorm}
+    layer_class = layers[normalization]
+    return layer_class(n_members, n_features, **kwargs)
+
+
+class EnsembleMLP(nn.Module):
+    """
+    ``n_members`` independent MLPs of the same shape (like SB3's ``create_mlp``), evaluated together.
+
+    Where the normalisation goes follows the method each comes from:
+
+    - ``"layer_norm"`` (as in DroQ and most LayerNorm critics): after each hidden linear layer, before its activation;
+    - ``"batch_renorm"`` (as in CrossQ's critic): before every linear layer, i.e. on the network's input and on the
+      output of each hidden layer.
+
+    :param n_members: number of MLPs
+    :param input_dim: input size
+    :param output_dim: output size
+    :param net_arch: hidden layer sizes
+    :param activation_fn: activation after each hidden layer
+    :param normalization: ``None``, ``"layer_norm"`` or ``"batch_renorm"``
+    :param normalization_kwargs: settings of the normalisation layers (``EnsembleLayerNorm``: ``eps``;
+        ``EnsembleBatchRenorm``: ``momentum``, ``eps``, ``warmup_steps``)
+    """
+
+    def __init__(
+        self,
+        n_members: int,
+        input_dim: int,
+        output_dim: int,
+        net_arch: list[int],
+        activation_fn: type[nn.Module],
+        normalization: str | None = None,
+        normalization_kwargs: dict[str, Any] | None = None,
+    ):
+        super().__init__()
+        sizes = [input_dim, *net_arch, output_dim]
+        self.layers = nn.ModuleList([EnsembleLinear(n_members, a, b) for a, b in itertools.pairwise(sizes)])
+        self.activations = nn.ModuleList([activation_fn() for _ in net_arch])
+        kwargs = normalization_kwargs or {}
+        # Applied to the input of layer i (batch renorm) or to the output of hidden layer i (layer norm); identity else.
+        normalized_sizes = sizes[:-1] if normalization == "batch_renorm" else net_arch
+        self.normalizations = nn.ModuleList(
+            [nn.Identity() if normalization is None else make_normalization(normalization, n_members, size, kwargs)
+             for size in normalized_sizes]
+        )  # fmt: skip
+        self.normalize_inputs = normalization == "batch_renorm"
+        self.normalized = normalization is not None
+        self.n_members = n_members
+
+    def forward(self, inputs: th.Tensor) -> th.Tensor:
+        """``[n_members, B, input_dim]`` -> ``[n_members, B, output_dim]``"""
+        layers = list(self.layers)
+        hidden = inputs
+        for index, (layer, activation) in enumerate(zip(layers, self.activations, strict=False)):
+            if self.normalize_inputs:
+                hidden = activation(layer(self.normalizations[index](hidden)))
+            else:
+                hidden = activation(self.normalizations[index](layer(hidden)))
+        if self.normalize_inputs:
+            hidden = self.normalizations[-1](hidden)
+        return layers[-1](hidden)
+
+    def member_forward(self, inputs: th.Tensor, member: int) -> th.Tensor:
+        """
+        ``[B, input_dim]`` -> ``[B, output_dim]`` for one member. With normalisation layers, which hold the statistics
+        of all members side by side, this evaluates all members and keeps one.
+        """
+        if self.normalized:
+            return self.forward(inputs.unsqueeze(0).expand(self.n_members, *inputs.shape))[member]
+        layers = cast(list[EnsembleLinear], list(self.layers))
+        hidden = inputs
+        for layer, activation in zip(layers, self.activations, strict=False):
+            hidden = activation(layer.member_forward(hidden, member))
+        return layers[-1].member_forward(hidden, member)
