@@ -266,6 +266,7 @@ def run_all(
     rerun: bool = False,
     train: bool = True,
     only: Collection[str] | None = None,
+    first_seed: int = 0,
 ) -> list[Run]:
     """
     Train (or reuse) every (variant, seed) run; seed-major order, so an interrupted call leaves whole seeds.
@@ -277,13 +278,15 @@ def run_all(
     :param train: False to only collect the runs that have finished (the others come back with ``returncode=None``,
         or the exit status of their last failed attempt)
     :param only: train only the variants with these labels (all runs are collected and returned)
+    :param first_seed: the seeds are ``first_seed .. first_seed + seeds - 1`` (e.g. 100 for settings chosen on seeds
+        that are not reported)
     """
     labels = [variant.label for variant in variants]
     if len(set(labels)) != len(labels):
         raise ValueError(f"Variant labels must be unique, got {labels}")
     root = Path(log_folder) / f"{env_id}_{steps}"
     runs = []
-    for seed in range(seeds):
+    for seed in range(first_seed, first_seed + seeds):
         for variant in variants:
             run = Run(variant, seed, root / f"{variant.folder or variant.label}_seed{seed}")
             run.command = train_command(env_id, variant, seed, steps, eval_freq, eval_episodes, run.folder)
@@ -442,7 +445,8 @@ def add_run_arguments(
         "--hyperparams", default=hyperparams, choices=sorted(HYPERPARAMS_SETS),
         help="; ".join(f"{name}: {text}" for name, text in HYPERPARAMS_SETS.items()) + f" (default: {hyperparams})",
     )  # fmt: skip
-    parser.add_argument("--seeds", type=int, default=seeds)
+    parser.add_argument("--seeds", type=int, default=seeds, help="how many seeds")
+    parser.add_argument("--first-seed", type=int, default=0, help="the seeds are first-seed, first-seed + 1, ...")
     parser.add_argument("--steps", type=int, default=steps)
     parser.add_argument("--eval-freq", type=int, default=None, help="default: steps / 10")
     parser.add_argument("--eval-episodes", type=int, default=5)
@@ -476,7 +480,7 @@ def run_from_args(args: argparse.Namespace, variants: Sequence[Variant], only: C
         args.eval_freq = max(args.steps // 10, 1)
     return run_all(
         args.env, variants, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
-        jobs=args.jobs, rerun=args.rerun, train=not args.report_only, only=only,
+        jobs=args.jobs, rerun=args.rerun, train=not args.report_only, only=only, first_seed=args.first_seed,
     )  # fmt: skip
 
 

@@ -1,0 +1,109 @@
+"""
+Ablations for the sample-efficiency study: which changes to the paper's ``QFunctionalTD3`` settings make it learn
+faster at a 100k-step budget (the options of CrossQ's critic, action optimizers, and ordinary keywords).
+
+    python -m benchmarks.ablations --env Hopper-v5 --steps 100000 --seeds 3 --first-seed 100
+
+Every variant is the paper's setting for the task (``hyperparams/paper/qfunctional_td3.yml``) with the overrides
+listed in ``VARIANTS``; each override set is named once and the variants build on each other, so the table reads as
+a path from the paper's settings to the chosen one. Settings are chosen on seeds that are not reported (100 and up,
+by default): the study's reported runs use seeds 0-4.
+
+Runs go through the compare tool's machinery (one zoo process per run, resumable and lockable: see
+``python -m sb3_qfunctional.compare --help``); ``--only`` trains a subset, and the report always covers every variant,
+the ones not run yet included. Writes ``ablations_<env>_<steps>.{csv,md,png}`` to ``--output-dir``.
+"""
+
+import argparse
+from pathlib import Path
+
+from sb3_qfunctional.compare import (
+    Variant,
+    add_run_arguments,
+    apply_smoke_settings,
+    run_counts,
+    run_from_args,
+    settings_line,
+    write_results,
+)
+from sb3_qfunctional.reporting import command_line, machine_description, write_report
+
+ALGO = "qfunctional_td3"
+
+
+def policy_kwargs(**overrides: str) -> str:
+    """
+    The zoo override of the paper YAML's ``policy_kwargs`` for ``qfunctional_td3`` (the same for every task) with
+    entries added or replaced; each value is Python source, as the zoo evaluates it (``normalization="'layer_norm'"``).
+    """
+    entries = {"basis": "'legendre'", "rank": "3", "net_arch": "[256, 256]", "activation_fn": "nn.Tanh", "n_critics": "2"}
+    entries.update(overrides)
+    return 'policy_kwargs:"dict(' + ", ".join(f"{key}={value}" for key, value in entries.items()) + ')"'
+
+
+FAST = ("learning_rate:0.001", "learning_starts:5000")
+CROSSQ = (*FAST, "target_network:False", policy_kwargs(normalization="'batch_renorm'"))
+
+#: label -> (what it changes, its zoo ``-params`` overrides of the paper's settings)
+VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "paper": ("the paper's Table 2 settings", ()),
+    "lr1e-3": ("learning rate 1e-3 (the baselines' rate)", ("learning_rate:0.001",)),
+    "lr1e-3_ls5k": ("and 5k random warm-up steps (CrossQ's)", FAST),
+    "lr3e-4_ls5k": ("learning rate 3e-4, 5k warm-up", ("learning_rate:0.0003", "learning_starts:5000")),
+    "layer_norm": ("lr1e-3_ls5k with LayerNorm in the coefficient networks",
+                   (*FAST, policy_kwargs(normalization="'layer_norm'"))),
+    "crossq": ("lr1e-3_ls5k with batch renorm and no target network (CrossQ's critic)", CROSSQ),
+    "crossq_relu": ("crossq with ReLU", (*FAST, "target_network:False",
+                                         policy_kwargs(normalization="'batch_renorm'", activation_fn="nn.ReLU"))),
+    "crossq_gradient": ("crossq, acting and targets refined by gradient ascent",
+                        (*CROSSQ, "action_optimizer:'gradient'", "action_optimizer_kwargs:dict(refine_targets=True)")),
+    "crossq_cem": ("crossq, acting and targets refined by CEM",
+                   (*CROSSQ, "action_optimizer:'cem'", "action_optimizer_kwargs:dict(refine_targets=True)")),
+    "crossq_utd2": ("crossq with 2 gradient steps per env step", (*CROSSQ, "gradient_steps:2")),
+}  # fmt: skip
+
+
+def ablation_variants(params: list[str]) -> list[Variant]:
+    """Every variant, on top of the paper's settings and the command line's ``--params``."""
+    return [Variant(label, ALGO, (*overrides, *params), hyperparams="paper") for label, (_, overrides) in VARIANTS.items()]
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """Train (or reuse) the requested variants and write the ablation table; returns the markdown report's path."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_run_arguments(parser, seeds=3, steps=100_000, env="Hopper-v5", hyperparams="paper")
+    parser.add_argument(
+        "--only", nargs="+", default=None, metavar="LABEL", choices=list(VARIANTS),
+        help="train only these variants (the report covers all)",
+    )  # fmt: skip
+    parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        apply_smoke_settings(args)
+    if args.hyperparams != "paper":
+        parser.error("--hyperparams: the ablations are defined on top of the paper's settings")
+    runs = run_from_args(args, ablation_variants(args.params), only=args.only)
+    budget = f"{args.steps // 1000}k" if args.steps % 1000 == 0 else str(args.steps)
+    name = f"ablations_{args.env}_{budget}"
+    table, _ = write_results(runs, args.env, args.steps, name, args.output_dir, args.bootstrap_reps)
+    lines = [
+        f"# Ablations on {args.env} ({ALGO}, seeds {args.first_seed}-{args.first_seed + args.seeds - 1}, {args.steps} steps)",
+        "",
+        f"Command: `{command_line('benchmarks.ablations', argv)}`",
+        "",
+        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each; "
+        f"{run_counts(runs)}",
+        "",
+        settings_line(args).replace("{algo}.yml", f"{ALGO}.yml"),
+        "",
+        "| variant | what it changes | overrides (zoo `-params`) |",
+        "|---|---|---|",
+        *(f"| {label} | {text} | `{' '.join(overrides) or '-'}` |" for label, (text, overrides) in VARIANTS.items()),
+        "",
+        *table,
+    ]
+    return write_report(args.output_dir / f"{name}.md", lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,195 @@
+"""CrossQ's critic tricks on the Q-functionals: normalisation layers, no target network, SB3's net_arch dict form."""
+
+import zipfile
+
+import pytest
+import torch as th
+from sb3_contrib.common.torch_layers import BatchRenorm1d
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_qfunctional import QFunctional, QFunctionalTD3
+from sb3_qfunctional.common import off_policy
+from sb3_qfunctional.common.torch_layers import EnsembleBatchRenorm, EnsembleLayerNorm, EnsembleMLP
+from tests.envs import QuadraticBandit
+
+ALGOS = [QFunctional, QFunctionalTD3]
+FAST = dict(learning_starts=50, batch_size=32, buffer_size=2000, n_action_samples=200, n_bootstrap_samples=200)
+
+
+def fast_policy(**overrides):
+    return dict(net_arch=[32, 32], bank_size=5000, **overrides)
+
+
+def test_ensemble_batch_renorm_is_one_batch_renorm1d_per_member():
+    th.manual_seed(0)
+    ensemble = EnsembleBatchRenorm(3, 4, momentum=0.1, warmup_steps=2)
+    members = [BatchRenorm1d(4, momentum=0.1, warmup_steps=2) for _ in range(3)]
+    for _ in range(4):  # past the warm-up, so that renormalisation towards the running statistics acts too
+        inputs = th.randn(3, 16, 4) * th.tensor([1.0, 2.0, 3.0]).view(3, 1, 1) + 5
+        outputs = ensemble(inputs)
+        for member, layer in enumerate(members):
+            th.testing.assert_close(outputs[member], layer(inputs[member]))
+    running = ensemble.batch_renorm.ra_mean.view(3, 4)
+    for member, layer in enumerate(members):
+        th.testing.assert_close(running[member], layer.ra_mean)
+
+
+def test_ensemble_layer_norm_normalises_each_member_with_its_own_scale():
+    layer = EnsembleLayerNorm(2, 5)
+    with th.no_grad():
+        layer.weight[1].fill_(3.0)
+        layer.bias[1].fill_(-1.0)
+    inputs = th.randn(2, 7, 5) * 4 + 2
+    outputs = layer(inputs)
+    reference = th.nn.functional.layer_norm(inputs, (5,), eps=1e-5)
+    th.testing.assert_close(outputs[0], reference[0])
+    th.testing.assert_close(outputs[1], reference[1] * 3 - 1)
+
+
+def test_normalization_layers_sit_where_their_methods_put_them():
+    layer_norm = EnsembleMLP(2, 6, 3, [8, 8], th.nn.Tanh, "layer_norm")
+    batch_renorm = EnsembleMLP(2, 6, 3, [8, 8], th.nn.Tanh, "batch_renorm")
+    plain = EnsembleMLP(2, 6, 3, [8, 8], th.nn.Tanh)
+    assert [type(n) for n in layer_norm.normalizations] == [EnsembleLayerNorm] * 2  # after each hidden layer
+    assert [n.n_features for n in batch_renorm.normalizations] == [6, 8, 8]  # before every linear layer (CrossQ)
+    assert all(isinstance(n, th.nn.Identity) for n in plain.normalizations)
+    inputs = th.randn(5, 6)
+    for mlp in (layer_norm, batch_renorm.eval(), plain):  # one member alone is that member of the ensemble
+        th.testing.assert_close(mlp.member_forward(inputs, 1), mlp(inputs.expand(2, 5, 6))[1])
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_batch_renorm_trains_on_batch_statistics_and_predict_uses_running_statistics(algo):
+    model = algo("QFPolicy", QuadraticBandit(), seed=0, policy_kwargs=fast_policy(normalization="batch_renorm"), **FAST)
+    model.learn(150)
+    obs = th.rand(16, 3)
+    q_net = model.policy.q_net
+    q_net.set_training_mode(True)
+    training = q_net(obs)
+    q_net.set_training_mode(False)
+    evaluation = q_net(obs)
+    assert not th.allclose(training, evaluation)  # batch statistics vs running statistics
+    running = [buffer.clone() for name, buffer in q_net.named_buffers() if "ra_" in name]
+    assert running
+    action, _ = model.predict(obs.numpy(), deterministic=True)
+    assert not model.policy.q_net.training  # predict evaluated in eval mode ...
+    assert all(th.equal(a, b) for a, b in zip(running, [b for n, b in q_net.named_buffers() if "ra_" in n], strict=True))
+    # ... on the running statistics: the action is the best fixed candidate for the eval-mode coefficients
+    q_values = model.policy.evaluate_shared(evaluation.mean(dim=0), model.policy.deterministic_features)
+    expected = model.policy.deterministic_candidates[q_values.argmax(dim=1)]
+    th.testing.assert_close(th.as_tensor(model.policy.scale_action(action)), expected)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_without_a_target_network_none_is_kept_saved_or_updated(algo, tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(off_policy, "polyak_update", lambda *args: calls.append(args))
+    model = algo("QFPolicy", QuadraticBandit(), seed=0, target_network=False, policy_kwargs=fast_policy(), **FAST)
+    assert model.policy.q_net_target is None and model.q_net_target is None
+    assert not any(key.startswith("q_net_target") for key in model.policy.state_dict())
+    model.learn(120)
+    assert model._n_updates > 0 and calls == []
+    model.save(tmp_path / "model")
+    with zipfile.ZipFile(tmp_path / "model.zip") as archive:
+        saved = th.load(archive.open("policy.pth"), weights_only=True)
+    assert saved and not any(key.startswith("q_net_target") for key in saved)
+    loaded = algo.load(tmp_path / "model", env=QuadraticBandit())
+    assert loaded.target_network is False and loaded.policy.q_net_target is None
+    loaded.learn(20, reset_num_timesteps=False)  # and it keeps training without one
+
+
+def test_with_a_target_network_the_polyak_update_runs_each_step(monkeypatch):
+    calls = []
+    monkeypatch.setattr(off_policy, "polyak_update", lambda *args: calls.append(args))
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(), seed=0, policy_kwargs=fast_policy(), **FAST)
+    model.learn(120)
+    assert len(calls) == 2 * model._n_updates  # parameters, and the normalisation statistics
+
+
+def test_without_a_target_network_current_and_next_states_share_one_batch_renorm_pass():
+    model = QFunctionalTD3(
+        "QFPolicy", QuadraticBandit(), seed=0, target_network=False, policy_kwargs=fast_policy(normalization="batch_renorm"),
+        **FAST,
+    )  # fmt: skip
+    model.policy.set_training_mode(True)
+    obs, next_obs = th.rand(8, 3), th.rand(8, 3) + 3  # different distributions: the joint statistics differ
+    state = {key: value.clone() for key, value in model.q_net.state_dict().items()}
+    coefficients, next_coefficients = model._coefficients(obs, next_obs)
+    assert coefficients.requires_grad and not next_coefficients.requires_grad
+    model.q_net.load_state_dict(state)
+    joint = model.q_net(th.cat([obs, next_obs]))
+    th.testing.assert_close(coefficients, joint[:, :8])
+    th.testing.assert_close(next_coefficients, joint[:, 8:])
+    model.q_net.load_state_dict(state)
+    assert not th.allclose(coefficients, model.q_net(obs))  # not the statistics of the current states alone
+
+
+def test_the_joint_pass_concatenates_dict_observations():
+    first = {"a": th.zeros(2, 3), "b": th.ones(2, 1)}
+    second = {"a": th.ones(2, 3), "b": th.zeros(2, 1)}
+    joint = off_policy.concatenate_observations(first, second)
+    assert joint["a"].shape == (4, 3) and joint["b"][:2].eq(1).all() and joint["b"][2:].eq(0).all()
+
+
+@pytest.mark.parametrize("normalization", [None, "layer_norm", "batch_renorm"])
+@pytest.mark.parametrize("target_network", [True, False])
+def test_each_critic_option_survives_save_load(normalization, target_network, tmp_path):
+    env = make_vec_env(QuadraticBandit, n_envs=2, seed=0)
+    model = QFunctionalTD3(
+        "QFPolicy", env, seed=0, target_network=target_network, policy_kwargs=fast_policy(normalization=normalization),
+        **FAST,
+    )  # fmt: skip
+    model.learn(120)
+    obs = th.rand(5, 3).numpy()
+    action, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "model")
+    loaded = QFunctionalTD3.load(tmp_path / "model", env=env)
+    assert loaded.policy.normalization == normalization and loaded.target_network is target_network
+    th.testing.assert_close(loaded.predict(obs, deterministic=True)[0], action)
+    if normalization == "batch_renorm":
+        buffers = dict(loaded.policy.q_net.named_buffers())
+        assert any("ra_mean" in key for key in buffers)  # the running statistics were saved and restored
+        for key, value in model.policy.q_net.named_buffers():
+            th.testing.assert_close(buffers[key], value)
+
+
+def test_normalization_kwargs_reach_the_layers():
+    model = QFunctionalTD3(
+        "QFPolicy", QuadraticBandit(), policy_kwargs=fast_policy(normalization="batch_renorm",
+                                                                 normalization_kwargs=dict(momentum=0.5, warmup_steps=7)),
+        **FAST,
+    )  # fmt: skip
+    layers = [m for m in model.policy.q_net.modules() if isinstance(m, BatchRenorm1d)]
+    assert layers and all(layer.momentum == 0.5 and layer.warmup_steps == 7 for layer in layers)
+
+
+def test_sb3s_actor_critic_net_arch_is_accepted_with_a_warning_for_the_actor():
+    with pytest.warns(UserWarning, match=r"net_arch\['pi'\].*ignored.*no actor"):
+        model = QFunctionalTD3("QFPolicy", QuadraticBandit(), policy_kwargs=dict(net_arch=dict(pi=[64], qf=[48, 24])), **FAST)
+    assert model.policy.net_arch == [48, 24]
+    assert [layer.out_features for layer in model.policy.q_net.coefficient_net.layers][:2] == [48, 24]
+    model = QFunctional("QFPolicy", QuadraticBandit(), policy_kwargs=dict(net_arch=dict(qf=[16])), **FAST)  # no pi: silent
+    assert model.policy.net_arch == [16]
+
+
+@pytest.mark.parametrize(
+    ("policy_kwargs", "message"),
+    [
+        (dict(net_arch=dict(pi=[64])), r"must have a 'qf' entry"),
+        (dict(net_arch=dict(qf=[64], vf=[64])), r"must have a 'qf' entry.*at most a 'pi'"),
+        (dict(normalization="batch_norm"), r"Unknown normalization 'batch_norm'.*'layer_norm', 'batch_renorm'"),
+        (dict(normalization_kwargs=dict(eps=1e-3)), r"without a normalization"),
+        (dict(normalization="layer_norm", normalization_kwargs=dict(momentum=0.1)), r"normalization_kwargs.*momentum"),
+        (dict(normalization="layer_norm", normalization_kwargs=[1]), r"must be a dict or None"),
+        (dict(target_network=False), r"target_network is set by the algorithm"),
+        (dict(action_optimizer="cem"), r"action_optimizer is set by the algorithm"),
+    ],
+)
+def test_bad_critic_options_are_clear_errors(policy_kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        QFunctionalTD3("QFPolicy", QuadraticBandit(), policy_kwargs=policy_kwargs, **FAST)
+
+
+def test_target_network_must_be_a_bool():
+    with pytest.raises(ValueError, match="target_network must be True or False"):
+        QFunctional("QFPolicy", QuadraticBandit(), target_network="no", **FAST)  # type: ignore[arg-type]
