@@ -1,0 +1,168 @@
+"""Action optimizers: the basis's closed-form gradient, refinement that never loses, and the algorithm keywords."""
+
+import pytest
+import torch as th
+
+from sb3_qfunctional import QFunctional, QFunctionalTD3
+from sb3_qfunctional.common.action_optimizers import (
+    ACTION_OPTIMIZERS,
+    CEMOptimizer,
+    GradientAscentOptimizer,
+    make_action_optimizer,
+)
+from sb3_qfunctional.common.bases import BASES, PolynomialBasis
+from tests.envs import QuadraticBandit
+
+FAST = dict(learning_starts=50, batch_size=32, buffer_size=2000, n_action_samples=200, n_bootstrap_samples=200)
+POLICY = dict(net_arch=[32, 32], bank_size=5000)
+
+
+@pytest.mark.parametrize("name", sorted(BASES))
+@pytest.mark.parametrize(("action_dim", "rank"), [(1, 1), (1, 4), (3, 3), (6, 2), (17, 3)])
+def test_closed_form_gradient_matches_autograd(name, action_dim, rank):
+    basis = BASES[name](action_dim, rank).double()
+    basis.scale = basis.scale.double()
+    coefficients = th.randn(4, basis.n_features, dtype=th.float64)
+    actions = (th.rand(4, 6, action_dim, dtype=th.float64) * 2 - 1).requires_grad_(True)
+    q_autograd = (basis(actions) * coefficients.unsqueeze(1)).sum(dim=-1)  # [4, 6]
+    (gradient_autograd,) = th.autograd.grad(q_autograd.sum(), actions)
+    q_values, gradient = basis.value_and_gradient(coefficients, actions.detach())
+    th.testing.assert_close(q_values, q_autograd.detach())
+    th.testing.assert_close(gradient, gradient_autograd)
+
+
+def test_value_and_gradient_names_the_shapes_it_expects():
+    basis = PolynomialBasis(3, 2)
+    with pytest.raises(ValueError, match=r"coefficients \[B, 10\] and actions \[B, M, 3\]"):
+        basis.value_and_gradient(th.zeros(4, 10), th.zeros(5, 2, 3))
+
+
+def random_problem(action_dim: int, seed: int, basis_name: str = "legendre"):  # type: ignore[no-untyped-def]
+    """Random coefficients (a random Q-functional per state) and a shared uniform candidate set."""
+    generator = th.Generator().manual_seed(seed)
+    basis = BASES[basis_name](action_dim, 3)
+    coefficients = th.randn(64, basis.n_features, generator=generator)
+    candidates = th.rand(200, action_dim, generator=generator) * 2 - 1
+    return basis, coefficients, candidates, coefficients @ basis(candidates).T
+
+
+@pytest.mark.parametrize("name", sorted(ACTION_OPTIMIZERS))
+@pytest.mark.parametrize("action_dim", [1, 3, 6])
+@pytest.mark.parametrize("basis_name", sorted(BASES))
+def test_refinement_never_returns_a_worse_action_and_stays_in_bounds(name, action_dim, basis_name):
+    basis, coefficients, candidates, q_values = random_problem(action_dim, seed=action_dim, basis_name=basis_name)
+    actions, values = make_action_optimizer(name).refine(coefficients, basis, candidates, q_values)  # type: ignore[union-attr]
+    assert actions.shape == (64, action_dim) and values.shape == (64,)
+    assert actions.min() >= -1 and actions.max() <= 1
+    recomputed = (basis(actions) * coefficients).sum(dim=-1)  # the returned values are the actions' own Q
+    th.testing.assert_close(values, recomputed, rtol=1e-5, atol=1e-5)
+    best_sampled = q_values.max(dim=1).values
+    assert (recomputed >= best_sampled - 1e-5).all()
+    assert (recomputed > best_sampled + 1e-4).float().mean() > 0.5  # and it usually improves on the samples
+
+
+@pytest.mark.parametrize("optimizer", [GradientAscentOptimizer(n_iterations=30), CEMOptimizer(n_iterations=6)])
+def test_refinement_finds_the_maximiser_of_a_concave_q(optimizer):
+    # Q(a) = -||a - target||^2 is a rank-2 polynomial: 1 term, 3 linear terms, 3 squares (the cross terms are 0)
+    basis = PolynomialBasis(3, 2)
+    target = th.tensor([0.3, -0.55, 0.8])
+    unscaled = th.zeros(basis.n_features)
+    for term, exponents in enumerate(basis.multi_indices.tolist()):
+        if sum(exponents) == 0:
+            unscaled[term] = -(target**2).sum()
+        elif sum(exponents) == 1:
+            unscaled[term] = 2 * target[exponents.index(1)]
+        elif max(exponents) == 2:
+            unscaled[term] = -1.0
+    coefficients = (unscaled / basis.scale).expand(8, -1)  # the features are scaled: undo it
+    th.manual_seed(0)
+    candidates = th.rand(100, 3) * 2 - 1
+    q_values = coefficients @ basis(candidates).T
+    actions, values = optimizer.refine(coefficients, basis, candidates, q_values)
+    sampled_error = (candidates[q_values[0].argmax()] - target).norm()
+    assert (actions - target).norm(dim=1).max() < min(0.03, sampled_error / 3)
+    th.testing.assert_close(values, -((actions - target) ** 2).sum(dim=1), rtol=1e-4, atol=1e-4)
+
+
+def test_cem_with_a_generator_repeats_itself():
+    basis, coefficients, candidates, q_values = random_problem(3, seed=1)
+    cem = CEMOptimizer()
+    first = cem.refine(coefficients, basis, candidates, q_values, th.Generator().manual_seed(5))
+    second = cem.refine(coefficients, basis, candidates, q_values, th.Generator().manual_seed(5))
+    th.testing.assert_close(first, second)
+
+
+@pytest.mark.parametrize(
+    ("name", "kwargs", "message"),
+    [
+        ("newton", {}, r"Unknown action_optimizer 'newton': use None or one of \['cem', 'gradient'\]"),
+        (None, dict(n_iterations=3), r"without an action_optimizer"),
+        ("cem", dict(n_starts=4), r"Unknown action_optimizer_kwargs \['n_starts'\].*takes \['min_std', 'n_elites'"),
+        ("cem", dict(n_elites=10, n_samples=8), r"n_elites=10 cannot exceed n_samples=8"),
+        ("cem", dict(n_iterations=0), r"n_iterations must be a positive integer"),
+        ("cem", dict(min_std=0.0), r"min_std must be a finite number > 0"),
+        ("gradient", dict(step_size=0.0), r"step_size must be a finite number > 0"),
+        ("gradient", dict(step_size=3.0), r"step_size must be in \(0, 2\]"),
+        ("gradient", dict(n_starts=1.5), r"n_starts must be a positive integer"),
+        ("gradient", dict(refine_targets="yes"), r"refine_targets must be True or False"),
+        ("gradient", [1], r"action_optimizer_kwargs must be a dict or None"),
+    ],
+)
+def test_bad_action_optimizer_settings_are_clear_errors(name, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        QFunctionalTD3(
+            "QFPolicy", QuadraticBandit(), action_optimizer=name, action_optimizer_kwargs=kwargs, policy_kwargs=POLICY, **FAST
+        )
+
+
+def test_an_optimizer_needs_enough_samples_and_no_entropy_coefficient():
+    with pytest.raises(ValueError, match=r"refines the best 300 sampled candidates, more than n_action_samples=200"):
+        QFunctional("QFPolicy", QuadraticBandit(), action_optimizer="gradient",
+                    action_optimizer_kwargs=dict(n_starts=300), policy_kwargs=POLICY, **FAST)  # fmt: skip
+    with pytest.raises(ValueError, match=r"more than n_bootstrap_samples=200"):
+        QFunctional("QFPolicy", QuadraticBandit(), action_optimizer="cem", policy_kwargs=POLICY,
+                    action_optimizer_kwargs=dict(n_samples=400, n_elites=300, refine_targets=True),
+                    **{**FAST, "n_action_samples": 400})  # fmt: skip
+    with pytest.raises(ValueError, match=r"with ent_coef=0.1 the policy is a Boltzmann draw"):
+        QFunctional("QFPolicy", QuadraticBandit(), action_optimizer="cem", ent_coef=0.1, policy_kwargs=POLICY, **FAST)
+
+
+@pytest.mark.parametrize("algo", [QFunctional, QFunctionalTD3])
+@pytest.mark.parametrize("name", sorted(ACTION_OPTIMIZERS))
+def test_refined_acting_survives_save_load_and_is_deterministic(algo, name, tmp_path):
+    kwargs = dict(refine_targets=True, n_iterations=3)
+    model = algo("QFPolicy", QuadraticBandit(action_dim=3), seed=0, action_optimizer=name, action_optimizer_kwargs=kwargs,
+                 policy_kwargs=POLICY, **FAST)  # fmt: skip
+    model.learn(120)
+    obs = th.rand(6, 3).numpy()
+    action, _ = model.predict(obs, deterministic=True)
+    th.testing.assert_close(model.predict(obs, deterministic=True)[0], action)  # CEM's draws are seeded per call
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model", env=QuadraticBandit(action_dim=3))
+    assert loaded.policy.action_optimizer.name == name and loaded.policy.action_optimizer.kwargs()["n_iterations"] == 3
+    th.testing.assert_close(loaded.predict(obs, deterministic=True)[0], action)
+
+
+def test_predict_refines_the_greedy_choice_of_the_fixed_candidates():
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(action_dim=3), seed=0, action_optimizer="gradient",
+                           policy_kwargs=POLICY, **FAST)  # fmt: skip
+    policy = model.policy
+    obs = th.rand(6, 3)
+    with th.no_grad():
+        refined = policy._predict(obs, deterministic=True)
+        coefficients = policy.q_net(obs).mean(dim=0)
+        sampled = policy.evaluate_shared(coefficients, policy.deterministic_features).max(dim=1).values
+        refined_q = policy.evaluate_paired(coefficients, policy.basis(refined))
+    assert (refined_q >= sampled - 1e-5).all() and (refined_q > sampled + 1e-6).any()
+
+
+def test_refined_targets_are_at_least_the_sampled_max():
+    model = QFunctional("QFPolicy", QuadraticBandit(action_dim=3), seed=0, action_optimizer="gradient",
+                        action_optimizer_kwargs=dict(refine_targets=True), policy_kwargs=POLICY, **FAST)  # fmt: skip
+    next_coefficients = model.q_net(th.rand(16, 3)).detach()
+    th.manual_seed(3)
+    refined = model._next_state_values(next_coefficients, None)
+    model.policy.action_optimizer.refine_targets = False  # the same draw without refinement
+    th.manual_seed(3)
+    sampled = model._next_state_values(next_coefficients, None)
+    assert (refined >= sampled).all() and (refined > sampled).any()
