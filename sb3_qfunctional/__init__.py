@@ -3,6 +3,7 @@
 import os
 
 import sb3_qfunctional.envs  # noqa: F401  (registers BimodalBandit-v0)
+from sb3_qfunctional import paper
 from sb3_qfunctional.common.bases import FourierBasis, LegendreBasis, PolynomialBasis
 from sb3_qfunctional.common.policies import QFunctionalPolicy
 from sb3_qfunctional.qfunctional import QFunctional
@@ -21,4 +22,5 @@ __all__ = [
     "QFunctionalPolicy",
     "QFunctionalTD3",
     "__version__",
+    "paper",
 ]

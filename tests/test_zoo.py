@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import optuna
 import pytest
 import yaml
@@ -14,6 +15,7 @@ from sb3_qfunctional.zoo import HYPERPARAMS_SETS, hyperparams_file, main, regist
 
 ALGOS = ["qfunctional", "qfunctional_td3", "td3", "ddpg", "sac"]
 BASELINES = ["td3", "ddpg", "sac", "crossq"]
+ALGOS_BY_NAME = {"qfunctional": QFunctional, "qfunctional_td3": QFunctionalTD3}
 PAPER_TASKS = [
     "Pendulum-v1",
     "Reacher-v5",
@@ -231,3 +233,26 @@ def test_compare_tool_writes_curves_table_and_speeds(tmp_path):
     assert (tmp_path / "out" / "compare_Pendulum-v1_300.png").stat().st_size > 10_000
     rows = (tmp_path / "out" / "compare_Pendulum-v1_300.csv").read_text().splitlines()
     assert rows[0] == "variant,seed,timesteps,mean_return" and len(rows) == 1 + 2 * 2 * 3  # 2 algos x 2 seeds x 3 evaluations
+
+
+@pytest.mark.parametrize("algo", ["qfunctional", "qfunctional_td3"])
+def test_the_python_paper_settings_are_the_paper_yamls(algo):
+    from torch import nn
+
+    from sb3_qfunctional import paper
+
+    settings = paper.hyperparams(algo)
+    zoo_only = {"n_timesteps", "policy", "env_wrapper", "policy_kwargs"}
+    for env_id, entry in yaml.safe_load(hyperparams_file(algo, "paper").read_text()).items():
+        assert {key: value for key, value in entry.items() if key not in zoo_only} == {
+            key: value for key, value in settings.items() if key in entry and key not in zoo_only
+        }, env_id
+        yaml_policy_kwargs = {"n_critics": ALGOS_BY_NAME[algo].default_n_critics, **eval(entry["policy_kwargs"], {"nn": nn})}
+        assert yaml_policy_kwargs == {key: value for key, value in settings["policy_kwargs"].items() if key != "normalization"}
+        assert entry["env_wrapper"] == [{"gymnasium.wrappers.ClipReward": {"min_reward": -20, "max_reward": 20}}]
+    # the keys the YAML leaves to the class defaults are the paper's own (no normalisation, a target network)
+    assert settings["policy_kwargs"]["normalization"] is None and settings["target_network"] is True
+    model = ALGOS_BY_NAME[algo]("QFPolicy", paper.clip_reward(gym.make("Pendulum-v1")), **paper.hyperparams(algo))
+    assert model.learning_rate == 1e-4 and model.policy.rank == 3 and model.env.envs[0].env.__class__.__name__ == "ClipReward"
+    with pytest.raises(ValueError, match="Unknown algo 'td3'"):
+        paper.hyperparams("td3")
