@@ -55,10 +55,11 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "crossq": ("lr1e-3_ls5k with batch renorm and no target network (CrossQ's critic)", CROSSQ),
     "crossq_relu": ("crossq with ReLU", (*FAST, "target_network:False",
                                          policy_kwargs(normalization="'batch_renorm'", activation_fn="nn.ReLU"))),
-    "crossq_gradient": ("crossq, acting and targets refined by gradient ascent",
-                        (*CROSSQ, "action_optimizer:'gradient'", "action_optimizer_kwargs:dict(refine_targets=True)")),
-    "crossq_cem": ("crossq, acting and targets refined by CEM",
-                   (*CROSSQ, "action_optimizer:'cem'", "action_optimizer_kwargs:dict(refine_targets=True)")),
+    "crossq_gradient": ("crossq, the action taken refined by gradient ascent",
+                        (*CROSSQ, "action_optimizer:'gradient'")),
+    "crossq_cem": ("crossq, the action taken refined by CEM", (*CROSSQ, "action_optimizer:'cem'")),
+    "crossq_gradient_targets": ("crossq_gradient, and the targets' maximisers refined too (about 10x the update cost)",
+                                (*CROSSQ, "action_optimizer:'gradient'", "action_optimizer_kwargs:dict(refine_targets=True)")),
     "crossq_utd2": ("crossq with 2 gradient steps per env step", (*CROSSQ, "gradient_steps:2")),
 }  # fmt: skip
 

@@ -1,5 +1,6 @@
 """The benchmark scripts' smoke modes write their results files, with the expected columns; the compare runs resume."""
 
+import argparse
 import csv
 import json
 from pathlib import Path
@@ -11,8 +12,8 @@ import torch as th
 import yaml
 from torch import nn
 
-from benchmarks import policy_quality, sampling_sweep, speed, sweeps
-from sb3_qfunctional import reporting
+from benchmarks import ablations, action_optimizers, policy_quality, sampling_sweep, speed, sweeps
+from sb3_qfunctional import QFunctionalTD3, reporting
 from sb3_qfunctional.compare import Run, Variant, run_all, run_counts, run_one, train_command, unfinished_lines
 from sb3_qfunctional.zoo import hyperparams_file
 
@@ -231,3 +232,43 @@ def test_sweeps_only_trains_the_listed_variants_and_reports_the_rest_as_not_run(
         sweeps.main([*arguments, "--only", "legendre_rank9"])
     text = sweeps.main([*arguments, "--only", "legendre_rank1"]).read_text()
     assert "| legendre_rank1 | 1 |" in text and text.count("not run yet") == 3
+
+
+def test_ablations_smoke_trains_the_listed_variants_on_the_paper_settings(tmp_path):
+    arguments = ["--smoke", "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path)]
+    text = ablations.main([*arguments, "--only", "paper", "crossq", "--first-seed", "100"]).read_text()
+    assert "| paper | 1 |" in text and "| crossq | 1 |" in text and "2 runs trained by this call" in text
+    assert "seeds 100-100" in text and "hyperparams/paper/qfunctional_td3.yml" in text
+    assert "Not run yet: lr1e-3 seed 100" in text  # every variant is in the table, run or not
+    command = json.loads((tmp_path / "logs" / "Pendulum-v1_300" / "crossq_seed100" / "run.json").read_text())["command"]
+    assert "target_network:False" in command and command[command.index("--seed") + 1] == "100"
+    assert str(hyperparams_file("qfunctional_td3", "paper")) in command
+    assert {row["variant"] for row in read_csv(tmp_path / "ablations_Pendulum-v1_300.csv")} == {"paper", "crossq"}
+    with pytest.raises(SystemExit):
+        ablations.main([*arguments, "--hyperparams", "default"])
+
+
+def test_every_ablation_variant_builds_a_model():
+    from rl_zoo3.utils import StoreDict
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("-params", nargs="+", action=StoreDict, default={})
+    for variant in ablations.ablation_variants([]):
+        overrides = parser.parse_args(["-params", *variant.params]).params if variant.params else {}
+        if "policy_kwargs" in overrides:  # the zoo evaluates it later, with nn in scope
+            overrides["policy_kwargs"] = eval(overrides["policy_kwargs"], {"nn": nn})
+        model = QFunctionalTD3("QFPolicy", "Hopper-v5", **{**overrides, "buffer_size": 100})
+        assert model.learning_rate == overrides.get("learning_rate", 1e-4), variant.label
+
+
+def test_action_optimizers_smoke_measures_every_method(tmp_path):
+    text = action_optimizers.main(["--smoke", "--output-dir", str(tmp_path)]).read_text()
+    rows = read_csv(tmp_path / "action_optimizers.csv")
+    assert list(rows[0]) == action_optimizers.CSV_COLUMNS.split(",")
+    assert [row["method"] for row in rows] == ["uniform", "cem", "gradient"]
+    for row in rows:
+        assert 0.9 < float(row["fraction_below"]) <= 1 and 0 <= float(row["normalised_gap"]) <= 1
+        assert float(row["ms_predict"]) > 0 and float(row["ms_update"]) > 0
+    uniform, cem, gradient = (float(row["normalised_gap"]) for row in rows)
+    assert cem < uniform and gradient < uniform  # refinement closes part of the gap to the best action
+    assert "| random network (Hopper-v5 sizes) | 3 | cem |" in text
