@@ -12,8 +12,8 @@ N(0, 1)) gives each of ``--states`` states its own Q(s, .). Per state, each meth
 Two measures of the picked action, both under the state's own Q:
 
 - the paper's Figure 2 metric: the fraction of 10,000 uniform random actions whose Q is below it;
-- the gap to the best action a long optimisation finds (gradient ascent from the best 64 of 10,000 uniform samples,
-  200 steps; the best of that and of every method's pick), as a share of the spread between that best and the median
+- the gap to the best action a long optimisation finds (gradient ascent from the best 32 of 10,000 uniform samples,
+  100 steps; the best of that and of every method's pick), as a share of the spread between that best and the median
   random action: ``(Q* - Q) / (Q* - Q_median)``, 0 for the best action, 1 for a median one.
 
 Cost: the wall-clock time of one selection (the 1000-sample GEMM, and the refinement), one torch thread, median over
@@ -60,10 +60,10 @@ def select(method: str, coefficients: th.Tensor, basis: LegendreBasis, generator
 
 
 def long_optimisation(coefficients: th.Tensor, basis: LegendreBasis, generator: th.Generator) -> th.Tensor:
-    """The best action found by gradient ascent from the best 64 of 10,000 uniform samples, 200 steps: ``[B, d]``."""
+    """The best action found by gradient ascent from the best 32 of 10,000 uniform samples, 100 steps: ``[B, d]``."""
     candidates = th.rand(10_000, basis.action_dim, generator=generator) * 2 - 1
     q_values = evaluate_shared(coefficients, basis(candidates))
-    optimizer = GradientAscentOptimizer(n_starts=64, n_iterations=200, step_size=0.2)
+    optimizer = GradientAscentOptimizer(n_starts=32, n_iterations=100, step_size=0.2)
     actions, _ = optimizer.refine(coefficients, basis, candidates, q_values)
     return actions
 
@@ -140,7 +140,7 @@ def agent_source(path: str, env_id: str, n_states: int) -> tuple[str, Coefficien
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--dims", nargs="+", type=int, default=list(TASKS), choices=list(TASKS))
-    parser.add_argument("--states", type=int, default=256)
+    parser.add_argument("--states", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=50, help="timed calls for one state (a tenth for 512 states)")
     parser.add_argument("--agent", nargs=2, action="append", default=[], metavar=("MODEL", "ENV"),
                         help="a trained QFunctionalTD3 (a .zip, or a compare-tool run folder) and its env id")  # fmt: skip
