@@ -272,3 +272,35 @@ def test_action_optimizers_smoke_measures_every_method(tmp_path):
     uniform, cem, gradient = (float(row["normalised_gap"]) for row in rows)
     assert cem < uniform and gradient < uniform  # refinement closes part of the gap to the best action
     assert "| random network (Hopper-v5 sizes) | 3 | cem |" in text
+
+
+def test_mujoco_100k_smoke_writes_one_csv_row_per_run(tmp_path):
+    from benchmarks import mujoco_100k
+
+    arguments = ["--smoke", "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path)]
+    text = mujoco_100k.main(arguments).read_text()
+    rows = read_csv(tmp_path / "mujoco_100k.csv")
+    assert list(rows[0]) == mujoco_100k.CSV_COLUMNS.split(",")
+    assert sorted((row["algo"], row["variant"]) for row in rows) == [
+        ("qfunctional_td3", "chosen"), ("sac", "zoo"), ("td3", "zoo")
+    ]  # fmt: skip
+    assert {row["env"] for row in rows} == {"Pendulum-v1"} and {row["steps"] for row in rows} == {"300"}
+    assert "a uniform random policy scores" in text and "Not enough finished runs yet" in text  # one seed
+    with pytest.raises(SystemExit):
+        mujoco_100k.main([*arguments, "--hyperparams", "paper"])
+
+
+def test_mujoco_100k_normalises_each_task_by_random_and_td3():
+    from benchmarks import mujoco_100k
+
+    finals = {
+        "A": {"td3": np.array([100.0, 200.0, 300.0, 400.0]), "qfunctional_td3": np.array([500.0, 500.0, 500.0, 500.0])},
+        "B": {"td3": np.array([10.0, 10.0, 10.0, 10.0]), "qfunctional_td3": np.array([0.0, 5.0, 10.0, 20.0])},
+        "C": {"td3": np.array([1.0, 2.0])},  # not every algorithm: left out of the aggregate
+    }
+    scores, tasks, n_seeds = mujoco_100k.aggregate_scores(finals, "td3", {"A": 0.0, "B": -10.0, "C": 0.0})
+    assert tasks == ["A", "B"] and n_seeds == 4
+    np.testing.assert_allclose(scores["qfunctional_td3"][:, 0], 2.0)  # 500 over TD3's IQM of 250
+    np.testing.assert_allclose(scores["qfunctional_td3"][:, 1], [0.5, 0.75, 1.0, 1.5])  # from random = -10
+    lines = mujoco_100k.aggregate_lines(finals, {"A": 0.0, "B": -10.0, "C": 0.0}, reps=200)
+    assert any(line.startswith("| qfunctional_td3 > td3 |") for line in lines)

@@ -1,0 +1,228 @@
+"""
+The sample-efficiency study: the recommended ``QFunctionalTD3`` against RL Zoo's tuned TD3 and SAC on four MuJoCo tasks
+at 100k steps.
+
+    python -m benchmarks.mujoco_100k --seeds 5
+
+Every (task, algorithm, seed) is one compare-tool run (``python -m sb3_qfunctional.compare``: same log folder, same
+folders, resumable and lockable, so the two tools share runs), with this package's default hyperparameter set:
+``hyperparams/qfunctional_td3.yml`` (the recommended settings: ``variant`` ``chosen``) and the zoo's own tuned
+``td3.yml`` / ``sac.yml`` entries, moved from the -v4 to the -v5 ids (``variant`` ``zoo``). ``--with-paper`` adds
+``QFunctionalTD3`` with the paper's settings (``variant`` ``paper``). Deterministic evaluation every 10k steps over
+10 episodes; the final return is the last evaluation.
+
+Reported with rliable (Agarwal et al., 2021):
+
+- per task, the IQM of the final return with a 95 % stratified-bootstrap confidence interval;
+- over the four tasks, the IQM of normalised scores: ``(return - random) / (TD3's IQM - random)``, so that a uniform
+  random policy scores 0 and TD3 1 on each task (``random``: the mean return of uniform random actions over 10
+  episodes, measured here);
+- the probability of improvement of the chosen configuration over TD3 and over SAC, with its confidence interval;
+- learning curves.
+
+Aggregates use the tasks where every algorithm has finished runs, and the same number of seeds per task (the smallest).
+Writes ``mujoco_100k.{md,png,csv}`` to ``--output-dir``; the CSV has one row per finished run, with the columns
+``env,algo,variant,seed,steps,final_return``.
+"""
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_qfunctional.compare import (
+    RESULTS_HEADER,
+    Run,
+    Summary,
+    Variant,
+    add_run_arguments,
+    draw_curves,
+    iqm_with_ci,
+    results_row,
+    run_counts,
+    run_from_args,
+    summarise,
+    unfinished_lines,
+)
+from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
+
+TASKS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5")
+CSV_COLUMNS = "env,algo,variant,seed,steps,final_return"
+CHOSEN = "qfunctional_td3"
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One algorithm of the study: its compare-tool variant and its ``variant`` column in the CSV."""
+
+    variant: Variant
+    kind: str
+
+
+def entries(with_paper: bool) -> list[Entry]:
+    """The study's algorithms; the folders are the compare tool's, so its runs are shared."""
+    table = [
+        Entry(Variant(CHOSEN, CHOSEN), "chosen"),
+        Entry(Variant("td3", "td3"), "zoo"),
+        Entry(Variant("sac", "sac"), "zoo"),
+    ]
+    if with_paper:
+        table.append(Entry(Variant("qfunctional_td3_paper", CHOSEN, hyperparams="paper"), "paper"))
+    return table
+
+
+def random_return(env_id: str, episodes: int = 10, seed: int = 0) -> float:
+    """The mean return of uniformly random actions (the 0 of the normalised score)."""
+    env = gym.make(env_id)
+    env.action_space.seed(seed)
+    returns = []
+    for episode in range(episodes):
+        env.reset(seed=seed + episode)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return float(np.mean(returns))
+
+
+def aggregate_scores(
+    finals: dict[str, dict[str, np.ndarray]], baseline: str, randoms: dict[str, float]
+) -> tuple[dict[str, np.ndarray], list[str], int]:
+    """
+    Normalised scores ``[n_seeds, n_tasks]`` per algorithm, over the tasks where every algorithm has runs, with the
+    same number of seeds on each (the smallest): ``(return - random) / (IQM of baseline - random)``.
+
+    :param finals: task -> algorithm label -> final returns ``[n_seeds]``
+    :return: the scores, the tasks used and the number of seeds
+    """
+    from rliable import metrics
+
+    labels = sorted({label for per_task in finals.values() for label in per_task})
+    tasks = [task for task, per_task in finals.items() if all(label in per_task for label in labels)]
+    if not tasks or baseline not in labels:
+        return {}, [], 0
+    n_seeds = min(len(finals[task][label]) for task in tasks for label in labels)
+    scores = {}
+    for label in labels:
+        columns = []
+        for task in tasks:
+            scale = metrics.aggregate_iqm(finals[task][baseline].reshape(-1, 1)) - randoms[task]
+            columns.append((finals[task][label][:n_seeds] - randoms[task]) / scale)
+        scores[label] = np.stack(columns, axis=1)
+    return scores, tasks, n_seeds
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """Train (or reuse) every run and write the study's report; returns the markdown report's path."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_run_arguments(parser, seeds=5, steps=100_000, env="Hopper-v5")
+    parser.set_defaults(eval_episodes=10)
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--with-paper", action="store_true", help="add QFunctionalTD3 with the paper's settings")
+    parser.add_argument("--only", nargs="+", default=None, metavar="LABEL", help="train only these algorithms")
+    parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        from sb3_qfunctional.compare import apply_smoke_settings
+
+        apply_smoke_settings(args)
+        args.tasks = ["Pendulum-v1"]
+    if args.hyperparams != "default":
+        parser.error("--hyperparams: the study compares the default sets (use --with-paper for the paper's settings)")
+    table = entries(args.with_paper)
+    kinds = {entry.variant.label: entry.kind for entry in table}
+    runs: dict[str, list[Run]] = {}
+    for task in args.tasks:
+        args.env = task
+        runs[task] = run_from_args(args, [entry.variant for entry in table], only=args.only)
+
+    summaries = {task: summarise(task_runs, task, args.steps) for task, task_runs in runs.items()}
+    finals = {task: summary.final_returns for task, summary in summaries.items() if summary.final_returns}
+    randoms = {task: random_return(task) for task in finals}
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    with open(args.output_dir / "mujoco_100k.csv", "w") as csv_file:
+        csv_file.write(CSV_COLUMNS + "\n")
+        for task, task_runs in runs.items():
+            for run in task_runs:
+                if run.finished:
+                    _, returns = run.evaluations(task)
+                    label = run.variant.label
+                    csv_file.write(f"{task},{run.variant.algo},{kinds[label]},{run.seed},{args.steps},{returns[-1]}\n")
+
+    lines = [
+        f"# Sample efficiency at {args.steps} steps: QFunctionalTD3 against RL Zoo's TD3 and SAC",
+        "",
+        f"Command: `{command_line('benchmarks.mujoco_100k', argv)}`",
+        "",
+        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each; "
+        f"{run_counts([run for task_runs in runs.values() for run in task_runs])}",
+        "",
+        "Settings: this package's default `hyperparams/{algo}.yml`: the recommended Q-functional settings, and RL Zoo's "
+        "own tuned `td3.yml` and `sac.yml` entries (its shared MuJoCo -v4 entry, applied to the -v5 ids)"
+        + (", and `hyperparams/paper/qfunctional_td3.yml` for qfunctional_td3_paper" if args.with_paper else "")
+        + f". Deterministic evaluation every {args.eval_freq} steps over {args.eval_episodes} episodes; final = last "
+        "evaluation.",
+    ]
+    for task, task_runs in runs.items():
+        summary = summaries[task]
+        iqm = iqm_with_ci(summary.final_returns, args.bootstrap_reps) if summary.final_returns else {}
+        random_text = f"; a uniform random policy scores {randoms[task]:.1f}" if task in randoms else ""
+        lines += ["", f"## {task}{random_text}", "", RESULTS_HEADER, "|---|---|---|---|---|---|"]
+        lines += [results_row(entry.variant.label, summary, iqm) for entry in table]
+        lines += unfinished_lines(task_runs)
+    lines += aggregate_lines(finals, randoms, args.bootstrap_reps)
+    if finals:
+        plot(summaries, args.output_dir / "mujoco_100k.png")
+        lines += ["", "![learning curves](mujoco_100k.png)"]
+    return write_report(args.output_dir / "mujoco_100k.md", lines)
+
+
+def aggregate_lines(finals: dict[str, dict[str, np.ndarray]], randoms: dict[str, float], reps: int) -> list[str]:
+    """The aggregate normalised IQM and the probabilities of improvement (rliable), as report lines."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores, tasks, n_seeds = aggregate_scores(finals, "td3", randoms)
+    lines = ["", "## Aggregate over tasks (random = 0, TD3's IQM = 1 on each task)", ""]
+    if not scores or n_seeds < 2:
+        return [*lines, "Not enough finished runs yet: every algorithm needs at least 2 seeds on a common task."]
+    point, intervals = rly.get_interval_estimates(
+        scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps, confidence_interval_size=0.95
+    )
+    lines += [f"Tasks: {', '.join(tasks)}; {n_seeds} seeds each.", "", "| algorithm | normalised IQM [95 % CI] |",
+              "|---|---|"]  # fmt: skip
+    lines += [f"| {label} | {point[label][0]:.2f} [{intervals[label][0, 0]:.2f}, {intervals[label][1, 0]:.2f}] |"
+              for label in scores]  # fmt: skip
+    pairs = {f"{CHOSEN} > {other}": (scores[CHOSEN], scores[other]) for other in ("td3", "sac")
+             if CHOSEN in scores and other in scores}  # fmt: skip
+    if pairs:
+        improvement, improvement_ci = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps)
+        lines += ["", "| probability of improvement | P [95 % CI] |", "|---|---|"]
+        lines += [f"| {name} | {float(np.squeeze(improvement[name])):.2f} [{improvement_ci[name][0, 0]:.2f}, "
+                  f"{improvement_ci[name][1, 0]:.2f}] |" for name in pairs]  # fmt: skip
+    return lines
+
+
+def plot(summaries: dict[str, Summary], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [task for task, summary in summaries.items() if summary.curves]
+    figure, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4.2), squeeze=False)
+    labels = sorted({label for task in tasks for label in summaries[task].curves})
+    colors = {label: f"C{index % 10}" for index, label in enumerate(labels)}
+    for axis, task in zip(axes[0], tasks, strict=True):
+        draw_curves(axis, summaries[task].curves, colors)
+        axis.set_title(task)
+    save_figure(figure, path, dpi=100)
+
+
+if __name__ == "__main__":
+    main()
