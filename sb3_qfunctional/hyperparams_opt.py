@@ -13,6 +13,8 @@ from torch import nn
 NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "big": [400, 300], "deep": [256, 256, 256]}
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 SAMPLE_COUNTS = [100, 300, 1000, 3000]
+NORMALIZATIONS = {"none": None, "layer_norm": "layer_norm", "batch_renorm": "batch_renorm"}
+ACTION_OPTIMIZERS = {"none": None, "cem": "cem", "gradient": "gradient"}
 
 
 def convert_qfunctional_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
@@ -25,15 +27,20 @@ def convert_qfunctional_params(sampled_params: dict[str, Any]) -> dict[str, Any]
         "exploration_noise": sampled_params["exploration_noise"],
         "n_action_samples": sampled_params["n_action_samples"],
         "n_bootstrap_samples": sampled_params["n_bootstrap_samples"],
+        "learning_starts": sampled_params["learning_starts"],
+        "target_network": sampled_params["target_network"],
         "policy_kwargs": {
             "basis": sampled_params["basis"],
             "rank": sampled_params["rank"],
             "net_arch": NET_ARCHS[sampled_params["net_arch"]],
             "activation_fn": ACTIVATIONS[sampled_params["activation_fn"]],
+            "normalization": NORMALIZATIONS[sampled_params["normalization"]],
         },
     }
     if sampled_params.get("soft"):
         hyperparams["ent_coef"] = sampled_params["ent_coef"]
+    else:  # an action optimizer refines a maximum: the hard variant only
+        hyperparams["action_optimizer"] = ACTION_OPTIMIZERS[sampled_params["action_optimizer"]]
     return hyperparams
 
 
@@ -56,14 +63,20 @@ def _suggest_common(trial: optuna.Trial) -> None:
     trial.suggest_int("rank", 1, 4)
     trial.suggest_categorical("net_arch", list(NET_ARCHS))
     trial.suggest_categorical("activation_fn", list(ACTIVATIONS))
+    trial.suggest_categorical("learning_starts", [1000, 5000, 10_000])
+    trial.suggest_categorical("normalization", list(NORMALIZATIONS))
+    trial.suggest_categorical("target_network", [True, False])
     if trial.suggest_categorical("soft", [False, True]):
         trial.suggest_float("ent_coef", 1e-3, 1.0, log=True)
+    else:
+        trial.suggest_categorical("action_optimizer", list(ACTION_OPTIMIZERS))
 
 
 def sample_qfunctional_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
     Sampler for ``QFunctional``: learning rate, batch size, gamma, tau, exploration noise, number of acting and
-    bootstrap samples, basis, rank, coefficient network and activation, and the soft variant with its ``ent_coef``.
+    bootstrap samples, warm-up steps, basis, rank, coefficient network, activation and normalisation, whether to keep
+    a target network, and either the soft variant with its ``ent_coef`` or an action optimizer.
     ``n_actions``, ``n_envs`` and ``additional_args`` are the zoo's and unused (the basis adapts to the action space).
     """
     del n_actions, n_envs, additional_args

@@ -54,13 +54,16 @@ def test_sampled_hyperparameters_build_a_model_and_convert_back(algo):
         else (sample_qfunctional_td3_params, convert_qfunctional_td3_params)
     )
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    for _ in range(4):
+    seen = set()
+    for _ in range(12):
         trial = study.ask()
         hyperparams = sampler(trial, 1, 1, {})
         assert converter(trial.params) == hyperparams
-        model = algo("QFPolicy", "Pendulum-v1", learning_starts=10, buffer_size=500, **hyperparams)
+        seen |= {hyperparams.get("action_optimizer"), hyperparams["policy_kwargs"]["normalization"]}
+        model = algo("QFPolicy", "Pendulum-v1", buffer_size=500, **{**hyperparams, "learning_starts": 10})
         model.learn(20)
         study.tell(trial, 0.0)
+    assert {"cem", "gradient", "layer_norm", "batch_renorm"} <= seen  # the new options are sampled too
 
 
 @pytest.mark.parametrize("algo", ALGOS)
