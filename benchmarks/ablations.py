@@ -21,12 +21,12 @@ from sb3_qfunctional.compare import (
     Variant,
     add_run_arguments,
     apply_smoke_settings,
-    run_counts,
+    report_header,
     run_from_args,
     settings_line,
     write_results,
 )
-from sb3_qfunctional.reporting import command_line, machine_description, write_report
+from sb3_qfunctional.reporting import write_report
 
 ALGO = "qfunctional_td3"
 
@@ -87,13 +87,9 @@ def main(argv: list[str] | None = None) -> Path:
     budget = f"{args.steps // 1000}k" if args.steps % 1000 == 0 else str(args.steps)
     name = f"ablations_{args.env}_{budget}"
     table, _ = write_results(runs, args.env, args.steps, name, args.output_dir, args.bootstrap_reps)
+    title = f"Ablations on {args.env} ({ALGO}, seeds {args.first_seed}-{args.first_seed + args.seeds - 1}, {args.steps} steps)"
     lines = [
-        f"# Ablations on {args.env} ({ALGO}, seeds {args.first_seed}-{args.first_seed + args.seeds - 1}, {args.steps} steps)",
-        "",
-        f"Command: `{command_line('benchmarks.ablations', argv)}`",
-        "",
-        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each; "
-        f"{run_counts(runs)}",
+        *report_header(title, "benchmarks.ablations", argv, args.jobs, runs),
         "",
         settings_line(args).replace("{algo}.yml", f"{ALGO}.yml"),
         "",

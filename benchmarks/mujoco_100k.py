@@ -40,13 +40,13 @@ from sb3_qfunctional.compare import (
     add_run_arguments,
     draw_curves,
     iqm_with_ci,
+    report_header,
     results_row,
-    run_counts,
     run_from_args,
     summarise,
     unfinished_lines,
 )
-from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
+from sb3_qfunctional.reporting import save_figure, write_report
 
 TASKS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5")
 CSV_COLUMNS = "env,algo,variant,seed,steps,final_return"
@@ -154,13 +154,10 @@ def main(argv: list[str] | None = None) -> Path:
                     label = run.variant.label
                     csv_file.write(f"{task},{run.variant.algo},{kinds[label]},{run.seed},{args.steps},{returns[-1]}\n")
 
+    title = f"Sample efficiency at {args.steps} steps: QFunctionalTD3 against RL Zoo's TD3 and SAC"
+    every_run = [run for task_runs in runs.values() for run in task_runs]
     lines = [
-        f"# Sample efficiency at {args.steps} steps: QFunctionalTD3 against RL Zoo's TD3 and SAC",
-        "",
-        f"Command: `{command_line('benchmarks.mujoco_100k', argv)}`",
-        "",
-        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each; "
-        f"{run_counts([run for task_runs in runs.values() for run in task_runs])}",
+        *report_header(title, "benchmarks.mujoco_100k", argv, args.jobs, every_run),
         "",
         "Settings: this package's default `hyperparams/{algo}.yml`: the recommended Q-functional settings, and RL Zoo's "
         "own tuned `td3.yml` and `sac.yml` entries (its shared MuJoCo -v4 entry, applied to the -v5 ids)"

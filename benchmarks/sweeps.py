@@ -28,13 +28,13 @@ from sb3_qfunctional.compare import (
     draw_curves,
     iqm_with_ci,
     run_from_args,
+    report_header,
     results_row,
-    run_counts,
     settings_line,
     summarise,
     unfinished_lines,
 )
-from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
+from sb3_qfunctional.reporting import save_figure, write_report
 
 ALGO = "qfunctional_td3"
 SWEEPS = ("rank", "basis", "bank")
@@ -100,13 +100,9 @@ def main(argv: list[str] | None = None) -> Path:
             for seed, row in zip(seeds, returns, strict=True):
                 csv_file.writelines(f"{label},{seed},{t},{r}\n" for t, r in zip(timesteps, row, strict=True))
 
+    title = f"Q-functional sweeps on {args.env} ({ALGO}, {args.seeds} seeds, {args.steps} steps; paper appendix)"
     lines = [
-        f"# Q-functional sweeps on {args.env} ({ALGO}, {args.seeds} seeds, {args.steps} steps; paper appendix)",
-        "",
-        f"Command: `{command_line('benchmarks.sweeps', argv)}`",
-        "",
-        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each; "
-        f"{run_counts(runs)}",
+        *report_header(title, "benchmarks.sweeps", argv, args.jobs, runs),
         "",
         settings_line(args).replace("{algo}.yml", f"{ALGO}.yml"),
     ]

@@ -498,6 +498,17 @@ def settings_line(args: argparse.Namespace) -> str:
     )
 
 
+def report_header(title: str, module: str, argv: list[str] | None, jobs: int, runs: Sequence[Run]) -> list[str]:
+    """The first lines of a report on training runs: its title, the exact command, the machine and the run counts."""
+    return [
+        f"# {title}",
+        "",
+        f"Command: `{command_line(module, argv)}`",
+        "",
+        f"Machine: {machine_description()}; {jobs} training processes at a time, one torch thread each; {run_counts(runs)}",
+    ]
+
+
 def run_counts(runs: Sequence[Run]) -> str:
     reused = sum(run.reused for run in runs)
     trained = sum(run.finished and not run.reused for run in runs)
@@ -516,13 +527,9 @@ def main(argv: list[str] | None = None) -> Path:
     runs = run_from_args(args, variants)
     name = f"compare_{args.env}_{args.steps}"
     table, _ = write_results(runs, args.env, args.steps, name, args.output_dir, args.bootstrap_reps)
+    title = f"{args.env}: {', '.join(args.algos)} ({args.seeds} seeds, {args.steps} steps)"
     lines = [
-        f"# {args.env}: {', '.join(args.algos)} ({args.seeds} seeds, {args.steps} steps)",
-        "",
-        f"Command: `{command_line('sb3_qfunctional.compare', argv)}`",
-        "",
-        f"Machine: {machine_description()}; {args.jobs} training processes at a time, one torch thread each; "
-        f"{run_counts(runs)}",
+        *report_header(title, "sb3_qfunctional.compare", argv, args.jobs, runs),
         "",
         settings_line(args),
         "",
