@@ -318,7 +318,7 @@ class TestBadInput:
     @pytest.mark.parametrize(
         ("policy_kwargs", "match"),
         [
-            (dict(net_arch=dict(pi=[64], qf=[64])), "net_arch must be a list"),
+            (dict(net_arch="256"), "net_arch must be a list"),  # (the dict(pi, qf) form is accepted: test_critic_options)
             (dict(net_arch=[64, 0]), "net_arch layer size"),
             (dict(activation_fn="tanh"), "activation_fn must be an nn.Module class"),
             (dict(bank_memory_mb="big"), "bank_memory_mb must be a finite number > 0"),
