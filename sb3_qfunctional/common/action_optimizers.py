@@ -85,6 +85,18 @@ class ActionOptimizer:
         :return: refined actions ``[B, d]`` in ``[-1, 1]`` and their Q-values ``[B]``, each at least the best
             candidate's
         """
+        starts, start_values = top_candidates(candidates, q_values, self.n_candidates_needed)  # [B, M, d], [B, M]
+        return self._refine(coefficients, basis, starts, start_values, generator)
+
+    def _refine(
+        self,
+        coefficients: th.Tensor,
+        basis: ActionBasis,
+        starts: th.Tensor,
+        start_values: th.Tensor,
+        generator: th.Generator | None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """From the best ``M`` candidates of each state (``[B, M, d]``, best first) and their values ``[B, M]``."""
         raise NotImplementedError
 
     def kwargs(self) -> dict[str, Any]:
@@ -134,15 +146,15 @@ class CEMOptimizer(ActionOptimizer):
     def n_candidates_needed(self) -> int:
         return self.n_elites
 
-    def refine(
+    def _refine(
         self,
         coefficients: th.Tensor,
         basis: ActionBasis,
-        candidates: th.Tensor,
-        q_values: th.Tensor,
-        generator: th.Generator | None = None,
+        starts: th.Tensor,
+        start_values: th.Tensor,
+        generator: th.Generator | None,
     ) -> tuple[th.Tensor, th.Tensor]:
-        elites, elite_values = top_candidates(candidates, q_values, self.n_elites)  # [B, E, d], [B, E]
+        elites, elite_values = starts, start_values  # [B, E, d], [B, E]
         best_action, best_value = elites[:, 0], elite_values[:, 0]  # [B, d], [B]
         batch_size, action_dim = best_action.shape
         for _ in range(self.n_iterations):
@@ -189,15 +201,15 @@ class GradientAscentOptimizer(ActionOptimizer):
     def n_candidates_needed(self) -> int:
         return self.n_starts
 
-    def refine(
+    def _refine(
         self,
         coefficients: th.Tensor,
         basis: ActionBasis,
-        candidates: th.Tensor,
-        q_values: th.Tensor,
-        generator: th.Generator | None = None,
+        starts: th.Tensor,
+        start_values: th.Tensor,
+        generator: th.Generator | None,
     ) -> tuple[th.Tensor, th.Tensor]:
-        actions, values = top_candidates(candidates, q_values, self.n_starts)  # [B, M, d], [B, M]
+        actions, values = starts, start_values  # [B, M, d], [B, M]
         step = th.full_like(values, self.step_size)  # [B, M]
         _, gradient = basis.value_and_gradient(coefficients, actions)  # [B, M, d]
         for _ in range(self.n_iterations):
