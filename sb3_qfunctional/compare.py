@@ -20,6 +20,12 @@ other settings in the folder is an error, never silently deleted), so a long com
 sessions; a lock file beside each run folder keeps two calls on one log folder from training the same run, and
 ``--report-only`` writes the report from the runs that have finished so far, listing the ones that have not.
 ``touch <log-folder>/<env>_<steps>/STOP`` lets the running runs finish but starts no new ones.
+
+Runs also survive being killed: each one saves a checkpoint to resume from every ``--save-freq`` steps (by default at
+each evaluation; ``sb3_qfunctional/experiment_manager.py``), and a run whose process was killed (the whole call
+killed, or the run's process stopped by a signal) is resumed from its last checkpoint by the next call, not trained
+again. Its ``run.json`` then counts the time of every attempt up to the checkpoint it resumed from, and lists the
+steps it resumed at. A run that failed with an error is trained again from the start.
 """
 
 import argparse
@@ -41,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_qfunctional.common.checkpoints import Checkpoint, find_checkpoint
 from sb3_qfunctional.reporting import command_line, library_versions, machine_description, save_figure, write_report
 
 DEFAULT_LOG_FOLDER = Path("logs/compare")
@@ -158,6 +165,13 @@ class Run:
         return {"yaml_sha256": digest, "sb3_qfunctional": __version__}
 
 
+def _read_record(folder: Path) -> dict[str, Any]:
+    try:
+        return dict(json.loads((folder / "run.json").read_text()))
+    except (OSError, ValueError):
+        return {}
+
+
 def _read_tail(path: Path, n_chars: int = 3000) -> str:
     try:
         return path.read_text()[-n_chars:]
@@ -166,8 +180,14 @@ def _read_tail(path: Path, n_chars: int = 3000) -> str:
 
 
 def comparable(command: Sequence[str]) -> list[str]:
-    """A run's command without the interpreter's path and with the log folder resolved (however it was spelled)."""
+    """
+    A run's command without the interpreter's path and the checkpoint interval (which does not change the result),
+    and with the log folder resolved (however it was spelled).
+    """
     command = list(command[1:])
+    if "--save-freq" in command[:-1]:
+        index = command.index("--save-freq")
+        del command[index : index + 2]
     for index, argument in enumerate(command[:-1]):
         if argument == "-f":
             command[index + 1] = str(Path(command[index + 1]).resolve())
@@ -175,12 +195,21 @@ def comparable(command: Sequence[str]) -> list[str]:
 
 
 def train_command(
-    env_id: str, variant: Variant, seed: int, steps: int, eval_freq: int, eval_episodes: int, folder: Path
+    env_id: str,
+    variant: Variant,
+    seed: int,
+    steps: int,
+    eval_freq: int,
+    eval_episodes: int,
+    folder: Path,
+    save_freq: int = 0,
 ) -> list[str]:
-    """The zoo command line of one run."""
+    """The zoo command line of one run (``save_freq`` > 0: save a checkpoint to resume from every so many steps)."""
     command = [sys.executable, "-m", "sb3_qfunctional.zoo", "train", "--algo", variant.algo, "--env", env_id]
     command += ["-n", str(steps), "--seed", str(seed), "-f", str(folder)]
     command += ["--eval-freq", str(eval_freq), "--eval-episodes", str(eval_episodes), "--n-eval-envs", "1"]
+    if save_freq > 0:
+        command += ["--save-freq", str(save_freq)]
     if variant.yaml_file().is_file():
         command += ["--conf-file", str(variant.yaml_file())]
     if variant.params:
@@ -229,18 +258,44 @@ def _acquire(lock: Path) -> bool:
     return False
 
 
+def resumable_checkpoint(run: Run) -> Checkpoint | None:
+    """
+    The checkpoint that the run's command resumes from: the newest in its zoo folder, when the last attempt was
+    killed (no ``run.json``, or one that says a signal stopped it). None after an error or when there is none.
+    """
+    if run.returncode is not None and run.returncode >= 0:
+        return None
+    checkpoints = [find_checkpoint(folder) for folder in run.folder.glob("*/*") if folder.is_dir()]
+    return max((c for c in checkpoints if c is not None), key=lambda c: c.num_timesteps, default=None)
+
+
 def _train(run: Run) -> Run:
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
-    shutil.rmtree(run.folder, ignore_errors=True)
-    run.folder.mkdir(parents=True)
+    checkpoint = resumable_checkpoint(run)
+    previous_attempts: dict[str, Any] = {"resumed_at_steps": [], "cpu_seconds": 0.0, "wall_seconds": 0.0}
+    if checkpoint is None:
+        shutil.rmtree(run.folder, ignore_errors=True)
+        run.folder.mkdir(parents=True)
+    else:
+        previous_attempts = {
+            "resumed_at_steps": [*_read_record(run.folder).get("resumed_at_steps", []), checkpoint.num_timesteps],
+            "cpu_seconds": checkpoint.state["cpu_seconds"],
+            "wall_seconds": checkpoint.state["wall_seconds"],
+        }
+    mode = "w" if checkpoint is None else "a"  # a resumed run's logs go on after the killed attempt's
     start = time.perf_counter()
-    with open(run.folder / "stdout.txt", "w") as stdout, open(run.folder / "stderr.txt", "w") as stderr:
+    with open(run.folder / "stdout.txt", mode) as stdout, open(run.folder / "stderr.txt", mode) as stderr:
+        if checkpoint is not None:
+            print(f"--- resumed at step {checkpoint.num_timesteps} ---", file=stderr, flush=True)
         process = subprocess.Popen(run.command, env=environment, stdout=stdout, stderr=stderr)
         _, status, usage = os.wait4(process.pid, 0)  # wait4: the child's CPU time comes with its exit status
     process.returncode = run.returncode = os.waitstatus_to_exitcode(status)
-    run.wall_seconds = time.perf_counter() - start
-    run.cpu_seconds = usage.ru_utime + usage.ru_stime
+    run.wall_seconds = time.perf_counter() - start + previous_attempts["wall_seconds"]
+    run.cpu_seconds = usage.ru_utime + usage.ru_stime + previous_attempts["cpu_seconds"]
     run.stderr_tail = _read_tail(run.folder / "stderr.txt")
+    if run.returncode == 0:  # the zoo's rl_model_<steps>_steps.zip snapshots: not needed once the run is done
+        for snapshot in run.folder.glob("*/*/rl_model_*_steps.zip"):
+            snapshot.unlink()
     record = {
         "command": run.command,
         "settings": run.settings,
@@ -248,6 +303,7 @@ def _train(run: Run) -> Run:
         "returncode": run.returncode,
         "wall_seconds": run.wall_seconds,
         "cpu_seconds": run.cpu_seconds,
+        "resumed_at_steps": previous_attempts["resumed_at_steps"],
         "finished_at": datetime.datetime.now().isoformat(timespec="seconds"),
     }
     (run.folder / "run.json").write_text(json.dumps(record, indent=1) + "\n")
@@ -267,6 +323,7 @@ def run_all(
     train: bool = True,
     only: Collection[str] | None = None,
     first_seed: int = 0,
+    save_freq: int = 0,
 ) -> list[Run]:
     """
     Train (or reuse) every (variant, seed) run; seed-major order, so an interrupted call leaves whole seeds.
@@ -280,6 +337,8 @@ def run_all(
     :param only: train only the variants with these labels (all runs are collected and returned)
     :param first_seed: the seeds are ``first_seed .. first_seed + seeds - 1`` (e.g. 100 for settings chosen on seeds
         that are not reported)
+    :param save_freq: steps between the checkpoints that a killed run resumes from (0: none; a killed run is then
+        trained again from the start)
     """
     labels = [variant.label for variant in variants]
     if len(set(labels)) != len(labels):
@@ -289,7 +348,7 @@ def run_all(
     for seed in range(first_seed, first_seed + seeds):
         for variant in variants:
             run = Run(variant, seed, root / f"{variant.folder or variant.label}_seed{seed}")
-            run.command = train_command(env_id, variant, seed, steps, eval_freq, eval_episodes, run.folder)
+            run.command = train_command(env_id, variant, seed, steps, eval_freq, eval_episodes, run.folder, save_freq)
             if not rerun:
                 run.load_record()
             runs.append(run)
@@ -426,7 +485,8 @@ def unfinished_lines(runs: Sequence[Run]) -> list[str]:
     stopped = [(run, run.returncode) for run in runs if run.returncode is not None and run.returncode < 0]
     if stopped:
         names = ", ".join(f"{run.variant.label} seed {run.seed} ({signal.Signals(-code).name})" for run, code in stopped)
-        lines += ["", f"Stopped by a signal before finishing (trained again by the next call): {names}."]
+        lines += ["", f"Stopped by a signal before finishing (resumed from its last checkpoint by the next call, or "
+                  f"trained again where it has none): {names}."]
     for run in runs:
         if run.returncode is not None and run.returncode > 0:
             lines += ["", f"Run {run.variant.label} seed {run.seed} failed (exit {run.returncode}):", "", "```"]
@@ -450,6 +510,10 @@ def add_run_arguments(
     parser.add_argument("--steps", type=int, default=steps)
     parser.add_argument("--eval-freq", type=int, default=None, help="default: steps / 10")
     parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument(
+        "--save-freq", type=int, default=None,
+        help="steps between the checkpoints a killed run resumes from (default: --eval-freq; 0: none)",
+    )  # fmt: skip
     parser.add_argument("--jobs", type=int, default=2, help="training processes at a time")
     parser.add_argument("--params", nargs="*", default=[], help="passed to every run's -params (e.g. learning_starts:100)")
     parser.add_argument("--log-folder", type=Path, default=DEFAULT_LOG_FOLDER)
@@ -478,9 +542,12 @@ def run_from_args(args: argparse.Namespace, variants: Sequence[Variant], only: C
     """``run_all`` with the options of ``add_run_arguments`` (``--eval-freq`` defaults to a tenth of the steps)."""
     if args.eval_freq is None:
         args.eval_freq = max(args.steps // 10, 1)
+    if args.save_freq is None:
+        args.save_freq = args.eval_freq
     return run_all(
         args.env, variants, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
         jobs=args.jobs, rerun=args.rerun, train=not args.report_only, only=only, first_seed=args.first_seed,
+        save_freq=args.save_freq,
     )  # fmt: skip
 
 

@@ -2,12 +2,17 @@
 RL Zoo with the Q-functional algorithms: ``python -m sb3_qfunctional.zoo <script> [zoo flags]``, or the console
 script ``sb3-qfunctional-zoo``.
 
-``<script>`` is ``train``, ``enjoy``, ``record_video``, ``plots`` (the zoo's ``plot_train``), ``all_plots`` or
-``plot_from_file``; every flag is the zoo's own. This module only adds ``qfunctional`` and ``qfunctional_td3`` to the
+``<script>`` is ``train``, ``enjoy``, ``record_video``, ``plots``, ``plot_train``, ``all_plots`` or
+``plot_from_file``; every flag is the zoo's own. ``plots`` is the zoo's ``all_plots`` (evaluation curves and a table
+of final returns, for one or more algorithms on one or more envs) with ``--algo`` accepted for ``--algos`` and a
+``--save-figures FOLDER`` option; ``plot_train`` is the zoo's training-reward plot of one algorithm.
+It adds ``qfunctional`` and ``qfunctional_td3`` to the
 zoo's algorithm and hyperparameter-sampler tables, and, for ``train`` without ``--conf-file``, points the zoo at this
 package's ``hyperparams/{algo}.yml``: the recommended Q-functional settings, and RL Zoo's own tuned settings for the
 ``td3``, ``ddpg``, ``sac`` and ``crossq`` baselines (on the -v5 MuJoCo ids, which the zoo's files lack). The paper's
 exact settings are ``hyperparams/paper/{algo}.yml``: pass one as ``--conf-file`` (``hyperparams_file(algo, "paper")``).
+``train`` also runs with ``ResumableExperimentManager`` (``sb3_qfunctional/experiment_manager.py``): with
+``--save-freq``, a killed run is resumed by running the same command again.
 """
 
 import importlib
@@ -88,15 +93,78 @@ def _run_record_video() -> None:
     runpy.run_module("rl_zoo3.record_video", run_name="__main__")
 
 
+#: ``plots`` flags spelled as for the zoo's single-algorithm ``plot_train``, and their ``all_plots`` spelling.
+PLOTS_ALIASES = {"--algo": "--algos", "--exp-folder": "--exp-folders"}
+#: ``plot_train`` flags that ``all_plots`` lacks (training-reward curves from the monitor files).
+PLOT_TRAIN_ONLY = ("-x", "--x-axis", "-y", "--y-axis", "-w", "--episode-window", "--figsize", "--fontsize")
+
+
+def plots_arguments(argv: list[str]) -> tuple[list[str], Path | None]:
+    """
+    The zoo's ``all_plots`` arguments for a ``plots`` command line, and the folder of ``--save-figures`` (one PNG per
+    env, ``<folder>/<env>.png``; the zoo's script only shows its figures). ``--algo`` and ``--exp-folder`` are
+    accepted for ``--algos`` and ``--exp-folders``, so ``plot_train``'s spelling works too.
+    """
+    arguments, save_figures = [], None
+    iterator = iter(argv)
+    for argument in iterator:
+        name, equals, value = argument.partition("=")
+        if name in PLOT_TRAIN_ONLY:
+            raise SystemExit(
+                f"plots: {name} is a flag of the zoo's plot_train (training-reward curves of one algorithm); use "
+                "`python -m sb3_qfunctional.zoo plot_train ...` for those. plots compares the evaluations of one or "
+                "more algorithms (the zoo's all_plots)."
+            )
+        if name == "--save-figures":
+            save_figures = Path(value if equals else next(iterator, ""))
+            continue
+        name = PLOTS_ALIASES.get(name, name)
+        arguments.append(f"{name}={value}" if equals else name)
+    given = {argument.partition("=")[0] for argument in arguments}
+    for flags, what in ((("-a", "--algos"), "--algo ALGO [ALGO ...]"), (("-e", "--env"), "--env ENV [ENV ...]"),
+                        (("-f", "--exp-folders"), "-f FOLDER [FOLDER ...]")):  # fmt: skip
+        if not given & set(flags):
+            raise SystemExit(f"plots needs {what}, e.g. plots --algo qfunctional_td3 td3 --env Hopper-v5 -f logs/")
+    if save_figures is not None and "--no-display" not in given:
+        arguments.append("--no-display")
+    return arguments, save_figures
+
+
+def _run_plots() -> None:
+    """The zoo's ``all_plots`` on the translated ``plots`` command line; saves its figures with ``--save-figures``."""
+    arguments, save_figures = plots_arguments(sys.argv[1:])
+    sys.argv = [sys.argv[0], *arguments]
+    import matplotlib
+
+    if save_figures is not None:
+        matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    from rl_zoo3.plots.all_plots import all_plots
+
+    all_plots()
+    if save_figures is not None:
+        save_figures.mkdir(parents=True, exist_ok=True)
+        for number in plt.get_fignums():
+            figure = plt.figure(number)
+            name = str(figure.get_label()).removeprefix("Results ")  # all_plots names each figure "Results <env>"
+            figure.savefig(save_figures / f"{name}.png", dpi=100, bbox_inches="tight")
+            print(f"Saved {save_figures / f'{name}.png'}")
+        plt.close("all")
+
+
 SCRIPTS: dict[str, Callable[[], None]] = {
     "train": _zoo_function("rl_zoo3.train", "train"),
     "enjoy": _zoo_function("rl_zoo3.enjoy", "enjoy"),
     "record_video": _run_record_video,
-    "plots": _zoo_function("rl_zoo3.plots.plot_train", "plot_train"),
+    "plots": _run_plots,
     "plot_train": _zoo_function("rl_zoo3.plots.plot_train", "plot_train"),
     "all_plots": _zoo_function("rl_zoo3.plots.all_plots", "all_plots"),
     "plot_from_file": _zoo_function("rl_zoo3.plots.plot_from_file", "plot_from_file"),
 }
+
+
+MANAGER = "ExperimentManager"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -106,8 +174,15 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"usage: python -m sb3_qfunctional.zoo {{{','.join(SCRIPTS)}}} [RL Zoo flags]")
     register()
     script, arguments = argv[0], argv[1:]
+    zoo_train, manager = None, None
     if script == "train":
         arguments = with_default_conf_file(arguments)
+        from sb3_qfunctional.experiment_manager import ResumableExperimentManager
+
+        # The zoo's train() looks its manager class up in its module when it runs: swap in the resumable one.
+        zoo_train = importlib.import_module("rl_zoo3.train")
+        manager = getattr(zoo_train, MANAGER)
+        setattr(zoo_train, MANAGER, ResumableExperimentManager)
     # The zoo's scripts parse sys.argv themselves.
     saved_argv = sys.argv
     sys.argv = [f"sb3_qfunctional.zoo {script}", *arguments]
@@ -115,6 +190,8 @@ def main(argv: list[str] | None = None) -> None:
         SCRIPTS[script]()
     finally:
         sys.argv = saved_argv
+        if zoo_train is not None:
+            setattr(zoo_train, MANAGER, manager)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ import yaml
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
 from sb3_qfunctional.zoo import HYPERPARAMS_SETS, hyperparams_file, main, register, with_default_conf_file
+from tests import postgres
 
 ALGOS = ["qfunctional", "qfunctional_td3", "td3", "ddpg", "sac"]
 BASELINES = ["td3", "ddpg", "sac", "crossq"]
@@ -189,26 +190,35 @@ def test_unknown_script_is_a_usage_error():
         main(["fly"])
 
 
-def test_two_workers_share_one_optuna_study(tmp_path):
-    storage = tmp_path / "tune.log"  # a JournalStorage file, as rl_zoo3 reads a path ending in .log
+def run_two_tuning_workers(storage: str, tmp_path: Path) -> None:
+    """Two concurrent ``--optimize`` worker processes on one study in ``storage``, 2 tiny trials each."""
     command = [sys.executable, "-m", "sb3_qfunctional.zoo", "train", "--algo", "qfunctional_td3", "--env", "Pendulum-v1"]
-    command += ["-n", "200", "--optimize", "--n-trials", "2", "--n-jobs", "1", "--storage", str(storage)]
+    command += ["-n", "200", "--optimize", "--n-trials", "2", "--n-jobs", "1", "--storage", storage]
     command += ["--study-name", "shared", "--n-evaluations", "1", "--eval-episodes", "1", "-f", str(tmp_path / "logs")]
     command += ["-params", "learning_starts:50", "buffer_size:2000"]
     workers = [
-        subprocess.Popen([*command, "--seed", str(seed)], cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        subprocess.Popen([*command, "--seed", str(seed)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         for seed in (1, 2)
     ]
     for worker in workers:
-        _, stderr = worker.communicate(timeout=600)
+        stdout, stderr = worker.communicate(timeout=600)
         assert worker.returncode == 0, stderr.decode()[-2000:]
+        # Each worker ran its own trials and wrote its report (two reports may share a name: the zoo's has seconds).
+        assert "Writing report to" in stdout.decode()
+
+
+def completed_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    return [trial for trial in study.trials if trial.state == optuna.trial.TrialState.COMPLETE]
+
+
+def test_two_workers_share_one_optuna_study(tmp_path):
+    storage = tmp_path / "tune.log"  # a JournalStorage file, as rl_zoo3 reads a path ending in .log
+    run_two_tuning_workers(str(storage), tmp_path)
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
     study = optuna.load_study(study_name="shared", storage=JournalStorage(JournalFileBackend(str(storage))))
-    finished = [trial for trial in study.trials if trial.state == optuna.trial.TrialState.COMPLETE]
-    assert len(finished) == 4  # 2 trials from each worker
-    assert len(list((tmp_path / "logs" / "qfunctional_td3").glob("report_*.csv"))) == 2  # one report per worker
+    assert len(study.trials) == 4 and len(completed_trials(study)) == 4  # 2 trials from each worker, all complete
 
 
 def test_console_script_is_installed():
@@ -259,3 +269,54 @@ def test_the_python_paper_settings_are_the_paper_yamls(algo):
     assert model.learning_rate == 1e-4 and model.policy.rank == 3 and model.env.envs[0].env.__class__.__name__ == "ClipReward"
     with pytest.raises(ValueError, match="Unknown algo 'td3'"):
         paper.hyperparams("td3")
+
+
+@pytest.fixture(scope="module")
+def two_trained_runs(tmp_path_factory) -> Path:
+    """Tiny qfunctional_td3 and td3 runs on Pendulum-v1 with three evaluations each, in one log folder."""
+    folder = tmp_path_factory.mktemp("plots")
+    for algo, params in (("qfunctional_td3", TINY), ("td3", TINY[:4])):  # TD3 has no sample counts
+        main(["train", "--algo", algo, "--env", "Pendulum-v1", "-n", "300", "--eval-freq", "100", "--eval-episodes", "2",
+              "-f", str(folder / "logs"), "--seed", "0", *params])  # fmt: skip
+    # (2 episodes per evaluation: the zoo's all_plots cannot reduce one seed's single episode)
+    return folder / "logs"
+
+
+def test_plots_compares_two_algorithms_side_by_side(two_trained_runs, tmp_path, capsys):
+    main(["plots", "--algo", "qfunctional_td3", "td3", "--env", "Pendulum-v1", "-f", str(two_trained_runs),
+          "--no-million", "--save-figures", str(tmp_path)])  # fmt: skip
+    table = capsys.readouterr().out
+    rows = [line for line in table.splitlines() if line.startswith("|Pendulum-v1")]
+    assert len(rows) == 1
+    cells = [cell.strip() for cell in rows[0].strip("|").split("|")]
+    assert len(cells) == 3 and all("+/-" in cell and cell != "0.0 +/- 0.0" for cell in cells[1:])  # both algorithms
+    assert "QFUNCTIONAL_TD3" in table and "TD3" in table
+    assert (tmp_path / "Pendulum-v1.png").stat().st_size > 0
+
+
+def test_plots_keeps_the_single_algorithm_form_and_points_plot_train_flags_elsewhere(two_trained_runs, tmp_path, capsys):
+    main(["plots", "--algo", "qfunctional_td3", "--env", "Pendulum-v1", "-f", str(two_trained_runs),
+          "--save-figures", str(tmp_path)])  # fmt: skip
+    assert "QFUNCTIONAL_TD3" in capsys.readouterr().out and (tmp_path / "Pendulum-v1.png").exists()
+    with pytest.raises(SystemExit, match="plot_train"):
+        main(["plots", "--algo", "qfunctional_td3", "--env", "Pendulum-v1", "-f", str(two_trained_runs), "-x", "time"])
+    with pytest.raises(SystemExit, match="plots needs -f"):
+        main(["plots", "--algo", "td3", "--env", "Pendulum-v1"])
+
+
+def test_two_workers_share_one_study_on_a_real_postgresql_server(tmp_path):
+    reason = postgres.missing()
+    if reason is not None:
+        if postgres.REQUIRED:
+            pytest.fail(f"CI needs the PostgreSQL tuning test to run: {reason}")
+        pytest.skip(f"PostgreSQL tuning test skipped: {reason}")
+    with postgres.throwaway_server() as url:
+        # As the README says: create the study once, then start the workers (two workers creating Optuna's tables in
+        # an empty database at the same moment collide).
+        optuna_cli = Path(sys.executable).parent / "optuna"
+        create = [str(optuna_cli), "create-study", "--storage", url, "--study-name", "shared", "--direction", "maximize"]
+        subprocess.run(create, check=True, capture_output=True, timeout=120)
+        run_two_tuning_workers(url, tmp_path)
+        study = optuna.load_study(study_name="shared", storage=url)
+        assert len(study.trials) == 4 and len(completed_trials(study)) == 4  # 2 trials from each worker, all complete
+        assert {trial.number for trial in study.trials} == {0, 1, 2, 3}

@@ -1,0 +1,128 @@
+"""
+RL Zoo's ``ExperimentManager`` with runs that survive being killed; ``python -m sb3_qfunctional.zoo train`` uses it.
+
+With ``--save-freq N``, a run saves, every N steps, a checkpoint to resume from (``common/checkpoints.py``: the model
+with its optimizers and entropy coefficient, the replay buffer, the ``VecNormalize`` statistics, the random states,
+the evaluations so far), besides the zoo's own ``rl_model_<steps>_steps.zip`` snapshots. Running the same command
+again after the process was killed (SIGKILL included) resumes the newest run folder of that env from its last
+complete checkpoint when that folder's checkpoint was saved by the same command line: the step counter goes on
+from the checkpoint, the run ends at the requested ``-n`` steps, and ``evaluations.npz`` and the monitor files hold
+each evaluation and episode once. A run that finishes removes its checkpoint (its final model stays); so does a
+run that another command already owns, which is left alone and a new folder is started.
+"""
+
+import sys
+import time
+from typing import Any
+
+from rl_zoo3.exp_manager import ExperimentManager
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import EvalCallback
+
+from sb3_qfunctional.common.checkpoints import (
+    Checkpoint,
+    ResumableCheckpointCallback,
+    find_checkpoint,
+    remove_checkpoints,
+    restore,
+    truncate_monitor_files,
+)
+
+
+class ResumableExperimentManager(ExperimentManager):
+    """``ExperimentManager`` that checkpoints with ``--save-freq`` and resumes a killed run (see the module)."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.command = list(sys.argv[1:])
+        self.resumed_from: Checkpoint | None = None
+        # With --uuid every run gets a folder of its own name: there is nothing to resume.
+        unique_folder = bool(kwargs.get("uuid_str"))
+        if self.save_freq > 0 and not (
+            self.optimize_hyperparameters or self.continue_training or unique_folder or self.algo == "ars"
+        ):
+            self._find_run_to_resume()
+
+    def _find_run_to_resume(self) -> None:
+        from rl_zoo3.utils import get_latest_run_id
+
+        latest = get_latest_run_id(self.log_path, self.env_name)
+        if latest == 0:
+            return
+        folder = f"{self.log_path}{self.env_name}_{latest}"
+        checkpoint = find_checkpoint(folder)
+        if checkpoint is None:
+            return
+        if checkpoint.state.get("metadata", {}).get("command") != self.command:
+            print(f"Not resuming {folder}: its checkpoint was saved by another command line; starting a new run")
+            return
+        if checkpoint.num_timesteps >= self.n_timesteps:
+            print(f"Not resuming {folder}: its checkpoint is at step {checkpoint.num_timesteps} >= -n {self.n_timesteps}")
+            return
+        print(f"Resuming {folder} from its checkpoint at step {checkpoint.num_timesteps}")
+        self.resumed_from = checkpoint
+        self.save_path = folder
+        self.params_path = f"{self.save_path}/{self.env_name}"
+        # The zoo's continue-training path loads the model, its replay buffer and the VecNormalize statistics that
+        # lie beside ``trained_agent``.
+        self.trained_agent = str(checkpoint.model_path)
+        self.continue_training = True
+        truncate_monitor_files(checkpoint, folder)
+        self.monitor_kwargs = {**self.monitor_kwargs, "override_existing": False}
+
+    def create_callbacks(self) -> None:
+        super().create_callbacks()
+        if self.save_freq > 0 and not self.optimize_hyperparameters:
+            eval_callbacks = [callback for callback in self.callbacks if isinstance(callback, EvalCallback)]
+            elapsed = (0.0, 0.0)
+            if self.resumed_from is not None:
+                elapsed = (self.resumed_from.state["cpu_seconds"], self.resumed_from.state["wall_seconds"])
+            self.callbacks.append(
+                ResumableCheckpointCallback(
+                    save_freq=self.save_freq,  # already divided by n_envs by the zoo
+                    save_path=self.save_path,
+                    eval_callback=eval_callbacks[0] if eval_callbacks else None,
+                    vecnormalize_folder=str(self.env_name),
+                    metadata={"command": self.command, "started": time.strftime("%Y-%m-%dT%H:%M:%S")},
+                    elapsed=elapsed,
+                    verbose=self.verbose,
+                )
+            )
+
+    def setup_experiment(self) -> tuple[BaseAlgorithm, dict[str, Any]] | None:
+        results = super().setup_experiment()
+        if results is not None and self.resumed_from is not None:
+            model = results[0]
+            restore(self.resumed_from, model, self.callbacks, model.n_envs)
+        return results
+
+    def learn(self, model: BaseAlgorithm) -> None:
+        """The zoo's ``learn``; a resumed run trains only the steps left, and keeps counting from the checkpoint."""
+        if self.resumed_from is None:
+            super().learn(model)
+            return
+        # As the zoo's learn, with reset_num_timesteps=False and the steps left.
+        kwargs: dict[str, Any] = {}
+        if self.log_interval > -1:
+            kwargs["log_interval"] = self.log_interval
+        elif self.log_interval < -1:
+            kwargs["log_interval"] = None
+        if self.callbacks:
+            kwargs["callback"] = self.callbacks
+        try:
+            model.learn(self.n_timesteps - model.num_timesteps, reset_num_timesteps=False, **kwargs)
+        except KeyboardInterrupt:
+            pass  # the zoo saves the model when training is interrupted
+        finally:
+            if self.callbacks:
+                self.callbacks[0].on_training_end()
+            try:
+                assert model.env is not None
+                model.env.close()
+            except EOFError:
+                pass
+
+    def save_trained_model(self, model: BaseAlgorithm) -> None:
+        super().save_trained_model(model)
+        if model.num_timesteps >= self.n_timesteps:  # finished (not stopped early with Ctrl-C): nothing to resume
+            remove_checkpoints(self.save_path)

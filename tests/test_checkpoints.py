@@ -1,0 +1,266 @@
+"""Checkpoints to resume from: killed zoo runs (SIGKILL) resume, half-written checkpoints are never loaded."""
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_qfunctional import QFunctional, QFunctionalTD3
+from sb3_qfunctional.common.checkpoints import (
+    ResumableCheckpointCallback,
+    find_checkpoint,
+    remove_checkpoints,
+    restore,
+)
+
+STEPS, SAVE_FREQ = 1200, 300
+SMALL = ["learning_starts:100", "batch_size:32", "n_action_samples:50", "n_bootstrap_samples:50",
+         "policy_kwargs:dict(net_arch=[32, 32])"]  # fmt: skip
+
+
+def zoo_command(folder: Path, steps: int = STEPS, extra: tuple[str, ...] = ()) -> list[str]:
+    return [
+        sys.executable, "-m", "sb3_qfunctional.zoo", "train", "--algo", "qfunctional_td3", "--env", "Pendulum-v1",
+        "-n", str(steps), "--seed", "3", "-f", str(folder), "--eval-freq", str(SAVE_FREQ), "--eval-episodes", "1",
+        "--save-freq", str(SAVE_FREQ), *extra, "-params", *SMALL,
+    ]  # fmt: skip
+
+
+def run_folder(folder: Path) -> Path:
+    return folder / "qfunctional_td3" / "Pendulum-v1_1"
+
+
+ENVIRONMENT = {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+
+
+def start_and_kill_after_first_checkpoint(command: list[str], run: Path, rng: random.Random) -> int:
+    """Start the zoo run, SIGKILL it at a random moment after its first checkpoint; the checkpoint's step."""
+    process = subprocess.Popen(command, env=ENVIRONMENT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 300
+    while find_checkpoint(run) is None:
+        if process.poll() is not None:
+            raise AssertionError(f"the run ended before its first checkpoint: {process.stderr.read().decode()[-3000:]}")
+        if time.monotonic() > deadline:
+            process.kill()
+            raise AssertionError("no checkpoint within 300 s")
+        time.sleep(0.05)
+    time.sleep(rng.uniform(0.0, 2.0))
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    checkpoint = find_checkpoint(run)
+    assert checkpoint is not None
+    return checkpoint.num_timesteps
+
+
+def test_a_killed_zoo_run_resumes_from_its_checkpoint_and_finishes(tmp_path):
+    command = zoo_command(tmp_path)
+    run = run_folder(tmp_path)
+    checkpoint_step = start_and_kill_after_first_checkpoint(command, run, random.Random(0))
+    assert checkpoint_step >= SAVE_FREQ
+    # A save cut short at a later step must be ignored (and cleaned up) by the resumed run.
+    half_written = run / f".checkpoint_{checkpoint_step + SAVE_FREQ}.tmp"
+    half_written.mkdir(exist_ok=True)
+    (half_written / "model.zip").write_bytes(b"PK\x03\x04 truncated")
+    result = subprocess.run(command, env=ENVIRONMENT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f"from its checkpoint at step {checkpoint_step}" in result.stdout
+    assert sorted(path.name for path in run.parent.iterdir()) == ["Pendulum-v1_1"]  # no new run folder
+    evaluations = np.load(run / "evaluations.npz")
+    assert evaluations["timesteps"].tolist() == list(range(SAVE_FREQ, STEPS + 1, SAVE_FREQ))  # no gap, no duplicate
+    model = QFunctionalTD3.load(run / "Pendulum-v1.zip")
+    assert model.num_timesteps == STEPS
+    # The step counter went on from the checkpoint: the updates are those of one uninterrupted run (one per step
+    # after the 100 warm-up steps); a restart would have added a second run's worth.
+    assert model._n_updates == STEPS - 100
+    episodes = [line for line in (run / "0.monitor.csv").read_text().splitlines()[2:]]
+    # Pendulum's 200-step episodes, each logged once; the one in progress at the checkpoint was cut short.
+    assert len(episodes) == checkpoint_step // 200 + (STEPS - checkpoint_step) // 200
+    assert find_checkpoint(run) is None and not half_written.exists()  # a finished run keeps no checkpoint
+
+
+def test_a_run_of_another_command_is_not_resumed(tmp_path):
+    run = run_folder(tmp_path)
+    start_and_kill_after_first_checkpoint(zoo_command(tmp_path), run, random.Random(1))
+    other = zoo_command(tmp_path, steps=SAVE_FREQ, extra=("--eval-episodes", "2"))
+    result = subprocess.run(other, env=ENVIRONMENT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "another command line" in result.stdout
+    assert (tmp_path / "qfunctional_td3" / "Pendulum-v1_2" / "Pendulum-v1.zip").exists()
+    assert find_checkpoint(run) is not None  # the other run's checkpoint is left alone
+
+
+KILL_WHILE_SAVING = textwrap.dedent(
+    """
+    import os, signal, sys
+    from sb3_qfunctional import QFunctionalTD3
+    from sb3_qfunctional.common.checkpoints import ResumableCheckpointCallback
+
+    folder = sys.argv[1]
+    model = QFunctionalTD3("MlpPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, seed=0,
+                           policy_kwargs=dict(net_arch=[16]))
+    callback = ResumableCheckpointCallback(100, folder)
+    model.learn(201, callback=callback)  # checkpoints at 100 and 200 (taken as the next step starts)
+
+    def killed_halfway(path):
+        with open(path, "wb") as handle:
+            handle.write(b"half a replay buffer")
+            handle.flush()
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    model.save_replay_buffer = killed_halfway
+    model.learn(100, reset_num_timesteps=False, callback=callback)  # killed while writing the one at 300
+    """
+)
+
+
+def test_a_process_killed_while_writing_a_checkpoint_leaves_the_previous_one(tmp_path):
+    result = subprocess.run([sys.executable, "-c", KILL_WHILE_SAVING, str(tmp_path)], env=ENVIRONMENT, timeout=300)
+    assert result.returncode == -signal.SIGKILL
+    assert (tmp_path / ".checkpoint_300.tmp" / "replay_buffer.pkl").exists()  # the save was cut short
+    checkpoint = find_checkpoint(tmp_path)
+    assert checkpoint is not None and checkpoint.num_timesteps == 200
+    assert QFunctionalTD3.load(checkpoint.model_path).num_timesteps == 200
+    remove_checkpoints(tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def optimizers(model):
+    if isinstance(model, SAC):
+        return [model.actor.optimizer, model.critic.optimizer]
+    return [model.policy.optimizer]
+
+
+def checkpointed(algo, tmp_path: Path, **kwargs):
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=2, seed=0))
+    eval_env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=1, seed=1), training=False, norm_reward=False)
+    model = algo("MlpPolicy", env, learning_starts=50, batch_size=32, seed=0, policy_kwargs=dict(net_arch=[16]), **kwargs)
+    evaluation = EvalCallback(eval_env, eval_freq=50, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
+    saver = ResumableCheckpointCallback(100, tmp_path, eval_callback=evaluation, metadata={"note": "x"})
+    # Checkpoints after 200 and 400 steps (2 envs), then training stops at the next step, before storing or
+    # learning from it: the model is left as the checkpoint has it.
+    model.learn(1000, callback=[evaluation, saver, StopAfter(tmp_path / "checkpoint_400")])
+    return model, evaluation
+
+
+class StopAfter(BaseCallback):
+    def __init__(self, path: Path):
+        super().__init__()
+        self.path = path
+
+    def _on_step(self) -> bool:
+        return not self.path.exists()
+
+
+@pytest.mark.parametrize(
+    "algo, kwargs",
+    [(SAC, {}), (QFunctional, dict(ent_coef="auto")), (QFunctionalTD3, {})],
+    ids=["sac", "qfunctional_soft", "qfunctional_td3"],
+)
+def test_a_checkpoint_holds_optimizers_entropy_coefficient_buffer_statistics_and_evaluations(algo, kwargs, tmp_path):
+    model, evaluation = checkpointed(algo, tmp_path, **kwargs)
+    checkpoint = find_checkpoint(tmp_path)
+    assert checkpoint is not None and checkpoint.num_timesteps == 400  # 2 envs: a checkpoint every 200 steps
+    assert sorted(path.name for path in tmp_path.glob("checkpoint_*")) == ["checkpoint_400"]  # older ones removed
+    assert checkpoint.state["metadata"] == {"note": "x"}
+    assert checkpoint.state["evaluations"]["timesteps"] == evaluation.evaluations_timesteps
+
+    env = VecNormalize.load(str(checkpoint.vecnormalize_path()), make_vec_env("Pendulum-v1", n_envs=2, seed=5))
+    # The statistics as they were at the checkpoint: one step of the 2 envs (the one that stopped training) later,
+    # the model's have seen 2 more observations.
+    assert env.obs_rms.count == pytest.approx(model.get_vec_normalize_env().obs_rms.count - 2)
+    assert env.obs_rms.count > 400
+    loaded = algo.load(checkpoint.model_path, env=env)
+    loaded.load_replay_buffer(checkpoint.replay_buffer_path)
+    assert loaded.replay_buffer.pos == model.replay_buffer.pos
+    np.testing.assert_array_equal(loaded.replay_buffer.actions, model.replay_buffer.actions)
+    for saved, restored in zip(optimizers(model), optimizers(loaded), strict=True):
+        saved_state, loaded_state = saved.state_dict()["state"], restored.state_dict()["state"]
+        assert saved_state.keys() == loaded_state.keys() and len(saved_state) > 0
+        for key in saved_state:
+            th.testing.assert_close(loaded_state[key]["exp_avg"], saved_state[key]["exp_avg"])
+    if kwargs.get("ent_coef") == "auto" or algo is SAC:
+        th.testing.assert_close(loaded.log_ent_coef, model.log_ent_coef)
+        th.testing.assert_close(
+            loaded.ent_coef_optimizer.state_dict()["state"][0]["exp_avg"],
+            model.ent_coef_optimizer.state_dict()["state"][0]["exp_avg"],
+        )
+
+    # restore: the random states, the evaluations and the callbacks' call counters.
+    fresh = EvalCallback(evaluation.eval_env, eval_freq=50, n_eval_episodes=1, log_path=str(tmp_path / "again"), verbose=0)
+    th.manual_seed(123)
+    restore(checkpoint, loaded, [fresh], n_envs=2)
+    assert fresh.n_calls == 200 and fresh.evaluations_timesteps == evaluation.evaluations_timesteps
+    assert np.load(tmp_path / "again" / "evaluations.npz")["timesteps"].tolist() == evaluation.evaluations_timesteps
+    assert fresh.best_mean_reward == evaluation.best_mean_reward
+    th.testing.assert_close(th.get_rng_state(), model_rng_state(checkpoint))
+
+
+def model_rng_state(checkpoint):
+    import pickle
+
+    with open(checkpoint.path / "random_state.pkl", "rb") as handle:
+        return pickle.load(handle)["torch"]
+
+
+def test_restore_refuses_a_model_of_another_step(tmp_path):
+    model, _ = checkpointed(QFunctionalTD3, tmp_path)
+    checkpoint = find_checkpoint(tmp_path)
+    model.num_timesteps = 7
+    with pytest.raises(ValueError, match="at step 7 but the checkpoint"):
+        restore(checkpoint, model, [], n_envs=2)
+
+
+def test_unreadable_checkpoints_are_skipped_and_save_freq_is_checked(tmp_path):
+    (tmp_path / "checkpoint_900").mkdir()  # no state.json: never complete
+    (tmp_path / "checkpoint_800").mkdir()
+    (tmp_path / "checkpoint_800" / "state.json").write_text("{ not json")
+    (tmp_path / "checkpoint_500").mkdir()
+    (tmp_path / "checkpoint_500" / "state.json").write_text(json.dumps({"num_timesteps": 500}))
+    assert find_checkpoint(tmp_path).num_timesteps == 500
+    assert find_checkpoint(tmp_path / "missing") is None
+    with pytest.raises(ValueError, match="save_freq must be a positive"):
+        ResumableCheckpointCallback(0, tmp_path)
+
+
+def test_the_compare_tool_resumes_a_run_killed_with_it(tmp_path):
+    command = [
+        sys.executable, "-m", "sb3_qfunctional.compare", "--env", "Pendulum-v1", "--algos", "qfunctional_td3",
+        "--seeds", "1", "--steps", str(STEPS), "--eval-freq", str(SAVE_FREQ), "--eval-episodes", "1", "--jobs", "1",
+        "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path), "--bootstrap-reps", "10",
+        "--params", *SMALL,
+    ]  # fmt: skip
+    folder = tmp_path / "logs" / f"Pendulum-v1_{STEPS}" / "qfunctional_td3_seed0"
+    run = folder / "qfunctional_td3" / "Pendulum-v1_1"
+    # The whole call is killed (its own process group: the tool and its training process), as at a session's end.
+    process = subprocess.Popen(command, env=ENVIRONMENT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 300
+    while find_checkpoint(run) is None and time.monotonic() < deadline and process.poll() is None:
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    checkpoint = find_checkpoint(run)
+    assert checkpoint is not None and not (folder / "run.json").exists()
+    result = subprocess.run(command, env=ENVIRONMENT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    record = json.loads((folder / "run.json").read_text())
+    assert record["returncode"] == 0 and record["resumed_at_steps"] == [checkpoint.num_timesteps]
+    assert record["cpu_seconds"] > checkpoint.state["cpu_seconds"]  # the killed attempt's time is counted
+    assert f"resumed at step {checkpoint.num_timesteps}" in (folder / "stderr.txt").read_text()
+    assert np.load(run / "evaluations.npz")["timesteps"].tolist() == list(range(SAVE_FREQ, STEPS + 1, SAVE_FREQ))
+    assert not list(run.glob("rl_model_*_steps.zip"))  # the zoo's snapshots are removed once the run is done
+    report = (tmp_path / f"compare_Pendulum-v1_{STEPS}.md").read_text()
+    assert "| qfunctional_td3 | 1 |" in report
