@@ -23,6 +23,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorch
 from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 
 from sb3_qfunctional.common.action_optimizers import make_action_optimizer
+from sb3_qfunctional.common.finite_checks import UpdateChecks, check_env_values
 from sb3_qfunctional.common.policies import (
     CnnPolicy,
     CoefficientNetwork,
@@ -60,6 +61,12 @@ def check_action_space(action_space: spaces.Space) -> spaces.Box:
     if not isinstance(action_space, spaces.Box):
         raise ValueError(
             f"Q-functionals act by sampling a continuous action space: they need a gymnasium.spaces.Box, got {action_space}"
+        )
+    if action_space.shape == ():
+        raise ValueError(
+            f"Q-functionals need an action space with at least one dimension, got the 0-d {action_space} (shape (), as "
+            "from Box(np.array(-1.0), np.array(1.0)) or shape=(): its actions are scalars); give it one dimension: "
+            "Box(-1.0, 1.0, shape=(1,))"
         )
     if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
         raise ValueError(
@@ -409,6 +416,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
 
         losses, q_means, target_means = [], [], []
         entropies, ent_coefs, ent_coef_losses = [], [], []
+        checks, first_update = UpdateChecks(), self._n_updates + 1
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -451,12 +459,19 @@ class BaseQFunctional(OffPolicyAlgorithm):
                     self.ent_coef_optimizer.step()
                     ent_coef_losses.append(ent_coef_loss.detach())
                     self.policy.temperature.copy_(self.log_ent_coef.detach().exp().squeeze())
+            checks.add(loss, coefficients, self._current_temperature(), replay_data.rewards)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if losses:
-            self.logger.record("train/critic_loss", th.stack(losses).mean().item())
-            self.logger.record("train/q_mean", th.stack(q_means).mean().item())
-            self.logger.record("train/target_q_mean", th.stack(target_means).mean().item())
+            # One read from the device for the logged means and the finiteness checks of every update.
+            means = th.stack([th.stack(losses).mean(), th.stack(q_means).mean(), th.stack(target_means).mean()])
+            table = checks.table()
+            host = th.cat([means.to(table.dtype), table.flatten()]).cpu().numpy()
+            learning_rate = self.policy.optimizer.param_groups[0]["lr"]
+            UpdateChecks.raise_if_any(host[3:].reshape(table.shape), first_update, self.num_timesteps, learning_rate)
+            self.logger.record("train/critic_loss", float(host[0]))
+            self.logger.record("train/q_mean", float(host[1]))
+            self.logger.record("train/target_q_mean", float(host[2]))
         if entropies:
             self.logger.record("train/entropy", th.stack(entropies).mean().item())
             self.logger.record("train/ent_coef", th.stack(ent_coefs).mean().item())
@@ -531,6 +546,25 @@ class BaseQFunctional(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        # The env's own values (before VecNormalize, which would clip an inf to a finite value): a NaN or inf stops
+        # training here, with the env step, rather than reaching the replay buffer.
+        if self._vec_normalize_env is not None:
+            raw_obs, raw_reward = self._vec_normalize_env.get_original_obs(), self._vec_normalize_env.get_original_reward()
+        else:
+            raw_obs, raw_reward = new_obs, reward
+        terminal = [info["terminal_observation"] for info in infos if info.get("terminal_observation") is not None]
+        check_env_values(raw_obs, raw_reward, self.num_timesteps, terminal)
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
     def _excluded_save_params(self) -> list[str]:
         return [
