@@ -59,7 +59,7 @@ CHECKED = ("critic loss", "coefficients", "temperature")
 class UpdateChecks:
     """
     Collect, per gradient step, whether the critic loss, the coefficients and the temperature are finite, and the
-    largest |reward| of the batch (for the message), as device tensors; ``raise_if_any`` reads them once.
+    largest absolute reward of the batch (for the message), as device tensors; ``raise_if_any`` reads them once.
     """
 
     def __init__(self) -> None:
@@ -75,7 +75,7 @@ class UpdateChecks:
         self.rows.append(th.cat([th.stack(row).to(rewards.dtype), rewards.detach().abs().max().reshape(1)]))
 
     def table(self) -> th.Tensor:
-        """``[n_updates, 4]``: the three finiteness flags (1 or 0) and the largest |reward|, still on the device."""
+        """``[n_updates, 4]``: the three finiteness flags (1 or 0) and the largest absolute reward, still on the device."""
         return th.stack(self.rows)
 
     @staticmethod

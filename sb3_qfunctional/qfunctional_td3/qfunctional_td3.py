@@ -22,6 +22,7 @@ class QFunctionalTD3(BaseQFunctional):
     :param top_n: how many of the best sampled target values to average; ``None`` means 1 % of
         ``n_bootstrap_samples`` (at least 1), i.e. 10 for the default 1000 samples. Unused with ``ent_coef``, where
         the soft value of Eq. 7 replaces the top-n mean.
+
     See ``BaseQFunctional`` for the other parameters.
     """
 
