@@ -232,7 +232,7 @@ def run_one(run: Run, recheck: bool = True) -> Run:
             run.load_record()  # another process may have finished it since this call looked
             if run.finished:
                 return run
-        return _train(run)
+        return _train(run, resume=recheck)  # --rerun (no recheck) trains from the start
     finally:
         lock.unlink(missing_ok=True)
 
@@ -260,18 +260,26 @@ def _acquire(lock: Path) -> bool:
 
 def resumable_checkpoint(run: Run) -> Checkpoint | None:
     """
-    The checkpoint that the run's command resumes from: the newest in its zoo folder, when the last attempt was
-    killed (no ``run.json``, or one that says a signal stopped it). None after an error or when there is none.
+    The checkpoint that the run's zoo command resumes from, by the zoo's own rule (the newest run folder, a checkpoint
+    saved by the same command line, YAML contents and package version), when the last attempt was killed (no
+    ``run.json``, or one that says a signal stopped it). None after an error, or when there is no such checkpoint.
     """
+    from sb3_qfunctional.experiment_manager import resumable, run_identity
+
     if run.returncode is not None and run.returncode >= 0:
         return None
-    checkpoints = [find_checkpoint(folder) for folder in run.folder.glob("*/*") if folder.is_dir()]
-    return max((c for c in checkpoints if c is not None), key=lambda c: c.num_timesteps, default=None)
+    folders = [folder for folder in run.folder.glob("*/*_*") if folder.is_dir() and folder.name.rsplit("_", 1)[1].isdigit()]
+    if not folders:
+        return None
+    checkpoint = find_checkpoint(max(folders, key=lambda folder: int(folder.name.rsplit("_", 1)[1])))
+    arguments = run.command[4:]  # after "python -m sb3_qfunctional.zoo train"
+    config = arguments[arguments.index("--conf-file") + 1] if "--conf-file" in arguments[:-1] else None
+    return checkpoint if checkpoint is not None and resumable(checkpoint, run_identity(arguments, config)) else None
 
 
-def _train(run: Run) -> Run:
+def _train(run: Run, resume: bool = True) -> Run:
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
-    checkpoint = resumable_checkpoint(run)
+    checkpoint = resumable_checkpoint(run) if resume else None
     previous_attempts: dict[str, Any] = {"resumed_at_steps": [], "cpu_seconds": 0.0, "wall_seconds": 0.0}
     if checkpoint is None:
         shutil.rmtree(run.folder, ignore_errors=True)
@@ -293,6 +301,9 @@ def _train(run: Run) -> Run:
     run.wall_seconds = time.perf_counter() - start + previous_attempts["wall_seconds"]
     run.cpu_seconds = usage.ru_utime + usage.ru_stime + previous_attempts["cpu_seconds"]
     run.stderr_tail = _read_tail(run.folder / "stderr.txt")
+    if run.returncode == 0 and any(find_checkpoint(folder) for folder in run.folder.glob("*/*") if folder.is_dir()):
+        # The zoo exits 0 after Ctrl-C too, with its checkpoint left: the run is not finished (the next call resumes).
+        run.returncode = -int(signal.SIGINT)
     if run.returncode == 0:  # the zoo's rl_model_<steps>_steps.zip snapshots: not needed once the run is done
         for snapshot in run.folder.glob("*/*/rl_model_*_steps.zip"):
             snapshot.unlink()

@@ -5,19 +5,28 @@ With ``--save-freq N``, a run saves, every N steps, a checkpoint to resume from 
 with its optimizers and entropy coefficient, the replay buffer, the ``VecNormalize`` statistics, the random states,
 the evaluations so far), besides the zoo's own ``rl_model_<steps>_steps.zip`` snapshots. Running the same command
 again after the process was killed (SIGKILL included) resumes the newest run folder of that env from its last
-complete checkpoint when that folder's checkpoint was saved by the same command line: the step counter goes on
-from the checkpoint, the run ends at the requested ``-n`` steps, and ``evaluations.npz`` and the monitor files hold
-each evaluation and episode once. A run that finishes removes its checkpoint (its final model stays); so does a
-run that another command already owns, which is left alone and a new folder is started.
+complete checkpoint, when that checkpoint was saved by the same command line with the same YAML file contents and
+package version: the step counter goes on from the checkpoint, the run ends at the requested number of steps, and
+``evaluations.npz`` and the monitor files hold each evaluation and episode once, on one clock. Otherwise a new run
+folder starts, and the old one and its checkpoint are left alone. A run that finishes removes its checkpoint.
+
+Not restored: the episode in progress at the checkpoint (the env is reset), the env's own random state, and the
+``best_model.zip`` of an evaluation made after the checkpoint by the killed attempt (it stays on disk). TensorBoard
+logs of the steps between the checkpoint and the kill are written again by the resumed run. Runs with ``--uuid``,
+``-i``/``--trained-agent``, ``--optimize`` or ARS do not resume.
 """
 
+import hashlib
+import json
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from rl_zoo3.exp_manager import ExperimentManager
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_qfunctional.common.checkpoints import (
     Checkpoint,
@@ -29,6 +38,22 @@ from sb3_qfunctional.common.checkpoints import (
 )
 
 
+def run_identity(command: list[str], config: str | None) -> dict[str, Any]:
+    """
+    What a checkpoint must have been saved by to be resumed: the ``train`` command line (the arguments after
+    ``train``), the contents of its YAML file, and the package version.
+    """
+    from sb3_qfunctional import __version__
+
+    digest = hashlib.sha256(Path(config).read_bytes()).hexdigest()[:16] if config and Path(config).is_file() else None
+    return {"command": list(command), "conf_sha256": digest, "sb3_qfunctional": __version__}
+
+
+def resumable(checkpoint: Checkpoint, identity: dict[str, Any]) -> bool:
+    """Whether ``checkpoint`` was saved by the run ``identity`` describes."""
+    return all(checkpoint.state.get("metadata", {}).get(key) == value for key, value in identity.items())
+
+
 class ResumableExperimentManager(ExperimentManager):
     """``ExperimentManager`` that checkpoints with ``--save-freq`` and resumes a killed run (see the module)."""
 
@@ -37,11 +62,21 @@ class ResumableExperimentManager(ExperimentManager):
         self.command = list(sys.argv[1:])
         self.resumed_from: Checkpoint | None = None
         # With --uuid every run gets a folder of its own name: there is nothing to resume.
-        unique_folder = bool(kwargs.get("uuid_str"))
-        if self.save_freq > 0 and not (
-            self.optimize_hyperparameters or self.continue_training or unique_folder or self.algo == "ars"
-        ):
+        self._may_resume = self.save_freq > 0 and not (
+            self.optimize_hyperparameters or self.continue_training or kwargs.get("uuid_str") or self.algo == "ars"
+        )
+
+    def run_identity(self) -> dict[str, Any]:
+        """This run's ``run_identity``."""
+        return run_identity(self.command, getattr(self, "config", None))
+
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[Any, ...]:
+        # The zoo reads n_timesteps (when -n is not given) and monitor_kwargs from the YAML here; the run to resume is
+        # looked for right after, before the log folder, the callbacks and the envs are made.
+        processed = super()._preprocess_hyperparams(hyperparams)
+        if self._may_resume:
             self._find_run_to_resume()
+        return processed
 
     def _find_run_to_resume(self) -> None:
         from rl_zoo3.utils import get_latest_run_id
@@ -53,11 +88,13 @@ class ResumableExperimentManager(ExperimentManager):
         checkpoint = find_checkpoint(folder)
         if checkpoint is None:
             return
-        if checkpoint.state.get("metadata", {}).get("command") != self.command:
-            print(f"Not resuming {folder}: its checkpoint was saved by another command line; starting a new run")
+        if not resumable(checkpoint, self.run_identity()):
+            saved = checkpoint.state.get("metadata", {})
+            changed = [key for key, value in self.run_identity().items() if saved.get(key) != value]
+            print(f"Not resuming {folder}: its checkpoint was saved with another {', '.join(changed)}; starting a new run")
             return
         if checkpoint.num_timesteps >= self.n_timesteps:
-            print(f"Not resuming {folder}: its checkpoint is at step {checkpoint.num_timesteps} >= -n {self.n_timesteps}")
+            print(f"Not resuming {folder}: its checkpoint is at step {checkpoint.num_timesteps} >= {self.n_timesteps}")
             return
         print(f"Resuming {folder} from its checkpoint at step {checkpoint.num_timesteps}")
         self.resumed_from = checkpoint
@@ -69,6 +106,19 @@ class ResumableExperimentManager(ExperimentManager):
         self.continue_training = True
         truncate_monitor_files(checkpoint, folder)
         self.monitor_kwargs = {**self.monitor_kwargs, "override_existing": False}
+
+    def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> VecEnv:
+        env = super().create_envs(n_envs, eval_env=eval_env, no_log=no_log)
+        if self.resumed_from is not None and not (eval_env or no_log):
+            # The monitors append to the killed attempt's files: keep their clock (each file's header t_start), so
+            # that the episode times go on increasing and SB3's load_results keeps the episodes in order.
+            for index in range(env.num_envs):
+                path = Path(self.save_path) / f"{index}.monitor.csv"
+                if path.exists():
+                    with open(path) as handle:
+                        t_start = json.loads(handle.readline().lstrip("#"))["t_start"]
+                    env.env_method("set_wrapper_attr", "t_start", t_start, indices=[index])
+        return env
 
     def create_callbacks(self) -> None:
         super().create_callbacks()
@@ -83,7 +133,7 @@ class ResumableExperimentManager(ExperimentManager):
                     save_path=self.save_path,
                     eval_callback=eval_callbacks[0] if eval_callbacks else None,
                     vecnormalize_folder=str(self.env_name),
-                    metadata={"command": self.command, "started": time.strftime("%Y-%m-%dT%H:%M:%S")},
+                    metadata={**self.run_identity(), "started": time.strftime("%Y-%m-%dT%H:%M:%S")},
                     elapsed=elapsed,
                     verbose=self.verbose,
                 )
@@ -93,7 +143,8 @@ class ResumableExperimentManager(ExperimentManager):
         results = super().setup_experiment()
         if results is not None and self.resumed_from is not None:
             model = results[0]
-            restore(self.resumed_from, model, self.callbacks, model.n_envs)
+            callbacks: list[BaseCallback] = list(self.callbacks)
+            restore(self.resumed_from, model, callbacks, model.n_envs)
         return results
 
     def learn(self, model: BaseAlgorithm) -> None:

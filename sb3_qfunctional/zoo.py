@@ -116,7 +116,10 @@ def plots_arguments(argv: list[str]) -> tuple[list[str], Path | None]:
                 "more algorithms (the zoo's all_plots)."
             )
         if name == "--save-figures":
-            save_figures = Path(value if equals else next(iterator, ""))
+            folder = value if equals else next(iterator, "")
+            if not folder or folder.startswith("-"):
+                raise SystemExit("plots: --save-figures needs a folder, e.g. --save-figures plots/")
+            save_figures = Path(folder)
             continue
         name = PLOTS_ALIASES.get(name, name)
         arguments.append(f"{name}={value}" if equals else name)
@@ -147,7 +150,8 @@ def _run_plots() -> None:
         save_figures.mkdir(parents=True, exist_ok=True)
         for number in plt.get_fignums():
             figure = plt.figure(number)
-            name = str(figure.get_label()).removeprefix("Results ")  # all_plots names each figure "Results <env>"
+            # all_plots names each figure "Results <env>"; an env id may hold a "/" (a gym namespace)
+            name = str(figure.get_label()).removeprefix("Results ").replace("/", "_")
             figure.savefig(save_figures / f"{name}.png", dpi=100, bbox_inches="tight")
             print(f"Saved {save_figures / f'{name}.png'}")
         plt.close("all")

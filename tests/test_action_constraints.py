@@ -74,6 +74,7 @@ def test_q3c_hyperspheres_follow_the_stated_numbers():
     # A point is feasible exactly when it lies within the radius of a centre, in [0, 1]-normalised units.
     centre = th.as_tensor(union.centers[:1] * 2 - 1)  # the first centre in action units
     assert union(centre, None).item()
+    assert union(centre.double(), None).item()  # float64 actions work too
     # The restricted tasks' feasible fractions (uniform actions): far from empty, far from everything.
     for task, (_, multiplier) in RESTRICTED_TASKS.items():
         env = gym.make(task)
@@ -93,6 +94,18 @@ def test_the_power_limit_reads_the_joint_velocities_from_the_observation():
     mask = limit(actions, observations)
     assert mask.shape == (2, 2) and mask.dtype == th.bool
     assert mask.tolist() == [[True, True], [True, False]]  # 6 <= 20, 30 > 20 at the fast state; all fine at rest
+
+
+def test_zero_outside_the_bounds_becomes_the_nearest_feasible_bound():
+    env = ActionConstraintWrapper(QuadraticBandit(low=0.2, high=1.0), positive_first)  # zero is below the bounds
+    env.reset()
+    _, reward, *_ = env.step(np.array([-0.5, 0.5], dtype=np.float32))  # infeasible: the env gets [0.2, 0.2]
+    assert reward == pytest.approx(-2 * 0.3**2)
+
+
+def test_the_power_limit_refuses_envs_whose_observation_layout_it_does_not_know():
+    with pytest.raises(ValueError, match="observation layout"):
+        joint_velocity_indices(gym.make("Ant-v5"))
 
 
 def test_bad_constraint_outputs_are_clear_errors_naming_the_shapes():

@@ -31,12 +31,26 @@ SMALL = ["learning_starts:100", "batch_size:32", "n_action_samples:50", "n_boots
          "policy_kwargs:dict(net_arch=[32, 32])"]  # fmt: skip
 
 
-def zoo_command(folder: Path, steps: int = STEPS, extra: tuple[str, ...] = ()) -> list[str]:
+def zoo_command(folder: Path, steps: int | None = STEPS, extra: tuple[str, ...] = ()) -> list[str]:
+    """The zoo run of the tests; ``steps=None`` leaves ``-n`` out (the YAML's ``n_timesteps`` then decides)."""
+    budget = [] if steps is None else ["-n", str(steps)]
     return [
         sys.executable, "-m", "sb3_qfunctional.zoo", "train", "--algo", "qfunctional_td3", "--env", "Pendulum-v1",
-        "-n", str(steps), "--seed", "3", "-f", str(folder), "--eval-freq", str(SAVE_FREQ), "--eval-episodes", "1",
+        *budget, "--seed", "3", "-f", str(folder), "--eval-freq", str(SAVE_FREQ), "--eval-episodes", "1",
         "--save-freq", str(SAVE_FREQ), *extra, "-params", *SMALL,
     ]  # fmt: skip
+
+
+def conf_file(folder: Path, steps: int = STEPS) -> Path:
+    """A YAML of the package's Pendulum settings with ``n_timesteps: steps``."""
+    import yaml
+
+    from sb3_qfunctional.zoo import hyperparams_file
+
+    settings = yaml.safe_load(hyperparams_file("qfunctional_td3").read_text())
+    path = folder / "pendulum.yml"
+    path.write_text(yaml.safe_dump({"Pendulum-v1": {**settings["Pendulum-v1"], "n_timesteps": steps}}))
+    return path
 
 
 def run_folder(folder: Path) -> Path:
@@ -58,6 +72,7 @@ def start_and_kill_after_first_checkpoint(command: list[str], run: Path, rng: ra
             raise AssertionError("no checkpoint within 300 s")
         time.sleep(0.05)
     time.sleep(rng.uniform(0.0, 2.0))
+    assert process.poll() is None, "the run finished before it could be killed: give it more steps"
     process.send_signal(signal.SIGKILL)
     process.wait()
     checkpoint = find_checkpoint(run)
@@ -66,7 +81,8 @@ def start_and_kill_after_first_checkpoint(command: list[str], run: Path, rng: ra
 
 
 def test_a_killed_zoo_run_resumes_from_its_checkpoint_and_finishes(tmp_path):
-    command = zoo_command(tmp_path)
+    # No -n: the budget comes from the YAML, which the zoo reads after the manager is built.
+    command = zoo_command(tmp_path, steps=None, extra=("--conf-file", str(conf_file(tmp_path))))
     run = run_folder(tmp_path)
     checkpoint_step = start_and_kill_after_first_checkpoint(command, run, random.Random(0))
     assert checkpoint_step >= SAVE_FREQ
@@ -88,6 +104,12 @@ def test_a_killed_zoo_run_resumes_from_its_checkpoint_and_finishes(tmp_path):
     episodes = [line for line in (run / "0.monitor.csv").read_text().splitlines()[2:]]
     # Pendulum's 200-step episodes, each logged once; the one in progress at the checkpoint was cut short.
     assert len(episodes) == checkpoint_step // 200 + (STEPS - checkpoint_step) // 200
+    # On one clock: the resumed attempt's episodes come after the killed one's (SB3's load_results sorts by time).
+    from stable_baselines3.common.monitor import load_results
+
+    lengths = load_results(str(run))["l"].tolist()
+    times = [float(line.split(",")[2]) for line in episodes]
+    assert times == sorted(times) and len(lengths) == len(episodes)
     assert find_checkpoint(run) is None and not half_written.exists()  # a finished run keeps no checkpoint
 
 
@@ -97,7 +119,7 @@ def test_a_run_of_another_command_is_not_resumed(tmp_path):
     other = zoo_command(tmp_path, steps=SAVE_FREQ, extra=("--eval-episodes", "2"))
     result = subprocess.run(other, env=ENVIRONMENT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert "another command line" in result.stdout
+    assert "saved with another command" in result.stdout
     assert (tmp_path / "qfunctional_td3" / "Pendulum-v1_2" / "Pendulum-v1.zip").exists()
     assert find_checkpoint(run) is not None  # the other run's checkpoint is left alone
 
@@ -149,6 +171,13 @@ def checkpointed(algo, tmp_path: Path, **kwargs):
     model = algo("MlpPolicy", env, learning_starts=50, batch_size=32, seed=0, policy_kwargs=dict(net_arch=[16]), **kwargs)
     evaluation = EvalCallback(eval_env, eval_freq=50, n_eval_episodes=1, log_path=str(tmp_path), verbose=0)
     saver = ResumableCheckpointCallback(100, tmp_path, eval_callback=evaluation, metadata={"note": "x"})
+    save = saver.save
+
+    def save_and_note_the_random_state():
+        model.torch_rng_at_save = th.get_rng_state()  # what the checkpoint must hold
+        return save()
+
+    saver.save = save_and_note_the_random_state
     # Checkpoints after 200 and 400 steps (2 envs), then training stops at the next step, before storing or
     # learning from it: the model is left as the checkpoint has it.
     model.learn(1000, callback=[evaluation, saver, StopAfter(tmp_path / "checkpoint_400")])
@@ -205,14 +234,7 @@ def test_a_checkpoint_holds_optimizers_entropy_coefficient_buffer_statistics_and
     assert fresh.n_calls == 200 and fresh.evaluations_timesteps == evaluation.evaluations_timesteps
     assert np.load(tmp_path / "again" / "evaluations.npz")["timesteps"].tolist() == evaluation.evaluations_timesteps
     assert fresh.best_mean_reward == evaluation.best_mean_reward
-    th.testing.assert_close(th.get_rng_state(), model_rng_state(checkpoint))
-
-
-def model_rng_state(checkpoint):
-    import pickle
-
-    with open(checkpoint.path / "random_state.pkl", "rb") as handle:
-        return pickle.load(handle)["torch"]
+    th.testing.assert_close(th.get_rng_state(), model.torch_rng_at_save)  # the state when the checkpoint was taken
 
 
 def test_restore_refuses_a_model_of_another_step(tmp_path):
@@ -227,8 +249,13 @@ def test_unreadable_checkpoints_are_skipped_and_save_freq_is_checked(tmp_path):
     (tmp_path / "checkpoint_900").mkdir()  # no state.json: never complete
     (tmp_path / "checkpoint_800").mkdir()
     (tmp_path / "checkpoint_800" / "state.json").write_text("{ not json")
+    (tmp_path / "checkpoint_700").mkdir()
+    (tmp_path / "checkpoint_700" / "state.json").write_text(json.dumps({"no": "step"}))
+    (tmp_path / "checkpoint_600").mkdir()  # a listed file is missing (a deletion cut short, say)
+    (tmp_path / "checkpoint_600" / "state.json").write_text(json.dumps({"num_timesteps": 600, "files": ["model.zip"]}))
     (tmp_path / "checkpoint_500").mkdir()
-    (tmp_path / "checkpoint_500" / "state.json").write_text(json.dumps({"num_timesteps": 500}))
+    (tmp_path / "checkpoint_500" / "model.zip").write_bytes(b"")
+    (tmp_path / "checkpoint_500" / "state.json").write_text(json.dumps({"num_timesteps": 500, "files": ["model.zip"]}))
     assert find_checkpoint(tmp_path).num_timesteps == 500
     assert find_checkpoint(tmp_path / "missing") is None
     with pytest.raises(ValueError, match="save_freq must be a positive"):
@@ -254,13 +281,55 @@ def test_the_compare_tool_resumes_a_run_killed_with_it(tmp_path):
     process.wait()
     checkpoint = find_checkpoint(run)
     assert checkpoint is not None and not (folder / "run.json").exists()
+    state = json.loads((checkpoint.path / "state.json").read_text())
+    (checkpoint.path / "state.json").write_text(json.dumps({**state, "cpu_seconds": 1e6}))
     result = subprocess.run(command, env=ENVIRONMENT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     record = json.loads((folder / "run.json").read_text())
     assert record["returncode"] == 0 and record["resumed_at_steps"] == [checkpoint.num_timesteps]
-    assert record["cpu_seconds"] > checkpoint.state["cpu_seconds"]  # the killed attempt's time is counted
+    assert record["cpu_seconds"] >= 1e6  # the killed attempt's time (set to 1e6 s below) is counted
     assert f"resumed at step {checkpoint.num_timesteps}" in (folder / "stderr.txt").read_text()
     assert np.load(run / "evaluations.npz")["timesteps"].tolist() == list(range(SAVE_FREQ, STEPS + 1, SAVE_FREQ))
     assert not list(run.glob("rl_model_*_steps.zip"))  # the zoo's snapshots are removed once the run is done
     report = (tmp_path / f"compare_Pendulum-v1_{STEPS}.md").read_text()
     assert "| qfunctional_td3 | 1 |" in report
+
+
+def test_non_finite_weights_are_never_saved_over_the_last_good_checkpoint(tmp_path):
+    from sb3_qfunctional.common.finite_checks import NonFiniteTrainingError
+
+    model, _ = checkpointed(QFunctionalTD3, tmp_path)
+    saver = ResumableCheckpointCallback(1, tmp_path)
+    saver.init_callback(model)
+    with th.no_grad():
+        next(model.policy.parameters()).fill_(float("nan"))
+    with pytest.raises(NonFiniteTrainingError, match="weights are not finite"):
+        saver.save()
+    assert find_checkpoint(tmp_path).num_timesteps == 400  # the good one is still there
+
+
+def test_the_compare_tool_resumes_exactly_what_the_zoo_would(tmp_path):
+    from sb3_qfunctional.compare import Run, Variant, resumable_checkpoint, train_command
+    from sb3_qfunctional.experiment_manager import run_identity
+
+    variant = Variant("qf", "qfunctional_td3", ("learning_starts:100",))
+    run = Run(variant, 0, tmp_path / "qf_seed0")
+    run.command = train_command("Pendulum-v1", variant, 0, 1200, 300, 1, run.folder, save_freq=300)
+    arguments = run.command[4:]
+    config = arguments[arguments.index("--conf-file") + 1]
+
+    def plant(folder: str, metadata: dict) -> None:
+        path = run.folder / "qfunctional_td3" / folder / "checkpoint_300"
+        path.mkdir(parents=True)
+        (path / "state.json").write_text(json.dumps({"num_timesteps": 300, "files": [], "metadata": metadata}))
+
+    plant("Pendulum-v1_1", run_identity(arguments, config))
+    assert resumable_checkpoint(run).num_timesteps == 300
+    run.returncode = 1  # a run that failed with an error is trained again, not resumed
+    assert resumable_checkpoint(run) is None
+    run.returncode = -9  # killed: resumed
+    assert resumable_checkpoint(run) is not None
+    other = train_command("Pendulum-v1", variant, 0, 1200, 300, 1, run.folder, save_freq=600)
+    assert resumable_checkpoint(Run(variant, 0, run.folder, command=other)) is None  # the zoo would not resume it
+    (run.folder / "qfunctional_td3" / "Pendulum-v1_2").mkdir()  # the zoo looks at the newest folder only
+    assert resumable_checkpoint(run) is None

@@ -51,7 +51,8 @@ def test_a_nan_reward_from_the_env_is_reported_as_the_envs_with_its_step(algo):
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_an_inf_observation_is_caught_before_vecnormalize_clips_it(algo):
-    env = VecNormalize(make_vec_env(lambda: RewardAt(0.0, bad_step=120, observation=float("inf")), n_envs=2))
+    # Fixed statistics: VecNormalize clips the inf to a finite 10 (a check after it would see nothing wrong).
+    env = VecNormalize(make_vec_env(lambda: RewardAt(0.0, bad_step=120, observation=float("inf")), n_envs=2), training=False)
     model = algo("MlpPolicy", env, **SMALL)
     with pytest.raises(NonFiniteEnvError, match=r"non-finite .*observation at env step 240"):  # 2 envs: 120 steps each
         model.learn(400)

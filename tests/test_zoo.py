@@ -302,6 +302,8 @@ def test_plots_keeps_the_single_algorithm_form_and_points_plot_train_flags_elsew
         main(["plots", "--algo", "qfunctional_td3", "--env", "Pendulum-v1", "-f", str(two_trained_runs), "-x", "time"])
     with pytest.raises(SystemExit, match="plots needs -f"):
         main(["plots", "--algo", "td3", "--env", "Pendulum-v1"])
+    with pytest.raises(SystemExit, match="--save-figures needs a folder"):
+        main(["plots", "--algo", "td3", "--env", "Pendulum-v1", "-f", "logs", "--save-figures"])
 
 
 def test_two_workers_share_one_study_on_a_real_postgresql_server(tmp_path):

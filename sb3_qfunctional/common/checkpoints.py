@@ -8,12 +8,13 @@ to go on where it stopped:
   coefficient and its optimizer (where there is one), the action noise and the schedules;
 - ``replay_buffer.pkl``: the replay buffer (SB3's ``save_replay_buffer``), for algorithms that have one;
 - ``<vecnormalize_folder>/vecnormalize.pkl``: the ``VecNormalize`` statistics, where the env is normalised;
-- ``random_state.pkl``: the random states of Python, NumPy and torch;
+- ``random_state.pkl``: the random states of Python, NumPy and torch (CPU, and CUDA where there is one);
 - ``state.json``, written last: the step counter, the evaluations so far, the sizes of the monitor files, the time
   spent (CPU and wall clock, over every attempt) and the metadata given by the caller (the command line).
 
-A checkpoint is written under a temporary name (``.checkpoint_<steps>.tmp``) and renamed once complete, so a process
-killed while writing one leaves only a temporary folder, which is never loaded and which the next save removes.
+A checkpoint is written under a temporary name (``.checkpoint_<steps>.tmp``), flushed to disk and renamed once
+complete, so a process killed while writing one leaves only a temporary folder, which is never loaded and which the
+next save removes; a checkpoint whose listed files are not all there is never loaded either.
 Once a new checkpoint is complete the older ones are removed: a run holds one checkpoint at a time on disk, and the
 replay buffer dominates its size.
 
@@ -78,28 +79,51 @@ def find_checkpoint(run_folder: str | os.PathLike[str]) -> Checkpoint | None:
     for path in Path(run_folder).glob(f"{CHECKPOINT_PREFIX}*"):
         try:
             state = json.loads((path / STATE_FILE).read_text())
-            found.append(Checkpoint(path, state))
-        except (OSError, ValueError):
+            int(state["num_timesteps"])
+        except (OSError, ValueError, KeyError, TypeError):
             continue
+        if all((path / name).is_file() for name in state.get("files", [MODEL_FILE])):
+            found.append(Checkpoint(path, state))
     return max(found, key=lambda checkpoint: checkpoint.num_timesteps, default=None)
 
 
 def remove_checkpoints(run_folder: str | os.PathLike[str], keep: Path | None = None) -> None:
-    """Delete the run's checkpoints and any temporary folder of a save cut short (all but ``keep``)."""
-    for path in [*Path(run_folder).glob(f"{CHECKPOINT_PREFIX}*"), *Path(run_folder).glob(f".{CHECKPOINT_PREFIX}*")]:
+    """
+    Delete the run's checkpoints and any temporary folder of a save cut short (all but ``keep``). A checkpoint is
+    renamed to a hidden name first, so that a kill halfway through its deletion never leaves a partial folder that
+    looks complete.
+    """
+    for path in Path(run_folder).glob(f"{CHECKPOINT_PREFIX}*"):
         if path != keep:
-            shutil.rmtree(path, ignore_errors=True)
+            hidden = path.with_name(f".{path.name}.del")
+            os.replace(path, hidden)
+            shutil.rmtree(hidden, ignore_errors=True)
+    for path in Path(run_folder).glob(f".{CHECKPOINT_PREFIX}*"):
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def _fsync(path: Path) -> None:
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def _fsync_tree(folder: Path) -> None:
+    """Flush a folder's files and folders to disk (a checkpoint must survive a machine's crash too)."""
+    for path in [*folder.rglob("*"), folder]:
+        _fsync(path)
 
 
 class ResumableCheckpointCallback(BaseCallback):
     """
     Save a checkpoint that the run can resume from every ``save_freq`` calls (one call is one step of every env;
     see the module's docstring for what it holds). The checkpoint is taken when the next rollout starts, once that
-    step's transition is in the replay buffer and its gradient steps are done; a checkpoint due at the last step is
-    not taken (the final model is saved instead).
-
-    Place it after the ``EvalCallback`` in the callback list, so that a checkpoint taken at an evaluation step
-    includes that evaluation.
+    step's transition is in the replay buffer and its gradient steps are done (and after every callback's
+    ``on_step``, so an evaluation of that step is included); a checkpoint due at the last step is not taken (the
+    final model is saved instead). Weights that are no longer finite are never saved over the last good checkpoint:
+    the save raises ``NonFiniteTrainingError`` instead.
 
     :param save_freq: calls between checkpoints
     :param save_path: the run's folder
@@ -158,6 +182,13 @@ class ResumableCheckpointCallback(BaseCallback):
         final = self.save_path / f"{CHECKPOINT_PREFIX}{steps}"
         if final.exists():
             return final
+        if not all(bool(th.isfinite(parameter).all()) for parameter in self.model.policy.parameters()):
+            from sb3_qfunctional.common.finite_checks import NonFiniteTrainingError
+
+            raise NonFiniteTrainingError(
+                f"The model's weights are not finite at step {steps}: no checkpoint is saved over the last good one "
+                f"in {self.save_path} (resume from it with a lower learning rate or scaled rewards)"
+            )
         temporary = self.save_path / f".{CHECKPOINT_PREFIX}{steps}.tmp"
         shutil.rmtree(temporary, ignore_errors=True)
         temporary.mkdir(parents=True)
@@ -168,11 +199,15 @@ class ResumableCheckpointCallback(BaseCallback):
         if vec_normalize is not None:
             (temporary / self.vecnormalize_folder).mkdir(parents=True, exist_ok=True)
             vec_normalize.save(str(temporary / self.vecnormalize_folder / VECNORMALIZE_FILE))
+        states = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}
+        if th.cuda.is_available():
+            states["cuda"] = th.cuda.get_rng_state_all()
         with open(temporary / RANDOM_STATE_FILE, "wb") as handle:
-            pickle.dump({"python": random.getstate(), "numpy": np.random.get_state(), "torch": th.get_rng_state()}, handle)
+            pickle.dump(states, handle)
         cpu_seconds, wall_seconds = self.elapsed_seconds()
         state = {
             "num_timesteps": steps,
+            "files": sorted(str(path.relative_to(temporary)) for path in temporary.rglob("*") if path.is_file()),
             "evaluations": _evaluation_state(self.eval_callback),
             "monitor_sizes": {path.name: path.stat().st_size for path in self.save_path.glob(MONITOR_GLOB)},
             "cpu_seconds": cpu_seconds,
@@ -180,7 +215,9 @@ class ResumableCheckpointCallback(BaseCallback):
             "metadata": self.metadata,
         }
         (temporary / STATE_FILE).write_text(json.dumps(state, indent=1) + "\n")
+        _fsync_tree(temporary)
         os.replace(temporary, final)  # the commit: a folder named checkpoint_* is always complete
+        _fsync(self.save_path)  # the rename itself
         remove_checkpoints(self.save_path, keep=final)
         if self.verbose >= 1:
             print(f"Saved a checkpoint to resume from at step {steps}: {final}")
@@ -218,21 +255,23 @@ def restore(checkpoint: Checkpoint, model: BaseAlgorithm, callbacks: list[BaseCa
     call counter, so that evaluations and checkpoints stay on the same steps as in an uninterrupted run. The model
     (with ``load``) and its replay buffer (with ``load_replay_buffer``) must be loaded first.
     """
-    with open(checkpoint.path / RANDOM_STATE_FILE, "rb") as handle:
-        states = pickle.load(handle)
-    random.setstate(states["python"])
-    np.random.set_state(states["numpy"])
-    th.set_rng_state(states["torch"])
-    n_calls = checkpoint.num_timesteps // n_envs
-    for callback in callbacks:
-        callback.n_calls = n_calls
-        if isinstance(callback, EvalCallback) and checkpoint.state.get("evaluations") is not None:
-            _restore_evaluations(callback, checkpoint.state["evaluations"])
     if model.num_timesteps != checkpoint.num_timesteps:
         raise ValueError(
             f"The model is at step {model.num_timesteps} but the checkpoint {checkpoint.path} is at step "
             f"{checkpoint.num_timesteps}: load the checkpoint's own model.zip"
         )
+    with open(checkpoint.path / RANDOM_STATE_FILE, "rb") as handle:
+        states = pickle.load(handle)
+    random.setstate(states["python"])
+    np.random.set_state(states["numpy"])
+    th.set_rng_state(states["torch"])
+    if "cuda" in states and th.cuda.is_available() and len(states["cuda"]) == th.cuda.device_count():
+        th.cuda.set_rng_state_all(states["cuda"])
+    n_calls = checkpoint.num_timesteps // n_envs
+    for callback in callbacks:
+        callback.n_calls = n_calls
+        if isinstance(callback, EvalCallback) and checkpoint.state.get("evaluations") is not None:
+            _restore_evaluations(callback, checkpoint.state["evaluations"])
 
 
 def _restore_evaluations(callback: EvalCallback, evaluations: dict[str, Any]) -> None:

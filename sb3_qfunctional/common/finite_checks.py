@@ -2,7 +2,8 @@
 Checks that stop training on NaN or inf, with an error that says where it came from.
 
 - **From the env** (``check_env_values``): the observations and rewards of each env step, as the replay buffer gets
-  them (the raw values, before any ``VecNormalize``), so the error names the env step. SB3's ``VecCheckNan`` does the
+  them (the raw values, before any ``VecNormalize``; the final observation of an episode only after it, as SB3 keeps
+  no raw copy of it), so the error names the env step. SB3's ``VecCheckNan`` does the
   same check as a ``VecEnv`` wrapper, but the algorithm cannot add it on the user's behalf: ``EvalCallback``'s
   normalisation sync walks the training and eval env wrappers in step, and one extra wrapper on the training env
   breaks it. Users who wrap both envs in ``VecCheckNan`` themselves get its checks as well.

@@ -297,8 +297,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
     @property
     def n_action_samples(self) -> int:
         """
-        Number of sampled candidates evaluated to act (the policy's, once it exists); setting it updates the policy
-        and redraws its fixed deterministic candidate set. ``load(path, n_action_samples=k)`` sets it after loading.
+        Number of sampled candidates evaluated to act (the policy's, once it exists); setting it to a new value
+        updates the policy and redraws its fixed deterministic candidate set. ``load(path, n_action_samples=k)``
+        sets it after loading.
         """
         policy = getattr(self, "policy", None)
         return self._n_action_samples if policy is None else policy.n_action_samples
@@ -306,8 +307,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
     @n_action_samples.setter
     def n_action_samples(self, value: int) -> None:
         self._n_action_samples = check_positive_int("n_action_samples", value)
-        if getattr(self, "policy", None) is not None:
-            self.policy.set_n_action_samples(self._n_action_samples)
+        policy = getattr(self, "policy", None)
+        # The same value keeps the fixed deterministic candidates (load(path, n_action_samples=k) with the saved k,
+        # as RL Zoo's continue-training path passes the YAML's settings, must not change the saved policy).
+        if policy is not None and policy.n_action_samples != self._n_action_samples:
+            policy.set_n_action_samples(self._n_action_samples)
 
     @classmethod
     def load(  # type: ignore[override]
@@ -557,7 +561,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
         infos: list[dict[str, Any]],
     ) -> None:
         # The env's own values (before VecNormalize, which would clip an inf to a finite value): a NaN or inf stops
-        # training here, with the env step, rather than reaching the replay buffer.
+        # training here, with the env step, rather than reaching the replay buffer. (The final observation of an
+        # episode is only seen normalised: VecNormalize keeps no raw copy of it.)
         if self._vec_normalize_env is not None:
             raw_obs, raw_reward = self._vec_normalize_env.get_original_obs(), self._vec_normalize_env.get_original_reward()
         else:

@@ -63,7 +63,8 @@ class ActionConstraintWrapper(gym.Wrapper):
 
     :param env: the env (its action space must be a ``Box``)
     :param constraint: ``constraint(actions [K, d], observations [B, ...]) -> bool mask [K] or [B, K]`` (module doc)
-    :param on_violation: ``"zero"``: the env gets a zero action that step (zero torque), and where the env has a
+    :param on_violation: ``"zero"``: the env gets a zero action that step (zero torque; the action nearest zero when
+        zero lies outside the bounds), and where the env has a
         ``control_cost(action)`` method (the MuJoCo tasks) the control cost is still charged on the commanded action;
         ``"raise"``: a ``ValueError``; ``"none"``: the action goes through unchanged. Every rule counts the
         violation in ``n_violations`` and reports ``info["action_feasible"]``.
@@ -107,8 +108,10 @@ class ActionConstraintWrapper(gym.Wrapper):
                 raise ValueError(
                     f"Infeasible action {action.tolist()} at step {self.n_steps} of this env (on_violation='raise')"
                 )
-            if self.on_violation == "zero":
-                sent = np.zeros_like(action)
+            if self.on_violation == "zero":  # (the action nearest zero when zero is outside the bounds)
+                space = self.env.action_space
+                assert isinstance(space, gym.spaces.Box)
+                sent = np.clip(np.zeros_like(action), space.low, space.high)
         observation, reward, terminated, truncated, info = self.env.step(sent)
         if sent is not action:
             reward = float(reward) - self._extra_control_cost(action, sent)
@@ -161,9 +164,9 @@ class HypersphereUnion:
         return cls(action_space.low, action_space.high, centers, radius)
 
     def __call__(self, actions: th.Tensor, observations: Any = None) -> th.Tensor:
-        low = th.as_tensor(self.low, device=actions.device)
-        high = th.as_tensor(self.high, device=actions.device)
-        centers = th.as_tensor(self.centers, device=actions.device)
+        low = th.as_tensor(self.low, device=actions.device, dtype=actions.dtype)
+        high = th.as_tensor(self.high, device=actions.device, dtype=actions.dtype)
+        centers = th.as_tensor(self.centers, device=actions.device, dtype=actions.dtype)
         normalised = (actions - low) / (high - low)  # [K, d]
         return (th.cdist(normalised, centers) < self.radius).any(dim=1)  # [K]
 

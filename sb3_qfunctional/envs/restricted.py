@@ -43,11 +43,19 @@ def make_restricted(base_id: str, volume_multiplier: float, on_violation: str = 
     return ActionConstraintWrapper(env, constraint, on_violation)
 
 
+#: The planar MuJoCo envs whose observation ends with ``qvel``, the root's 3 velocities (x, z, pitch) first.
+PLANAR_TASKS = ("HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
+
+
 def joint_velocity_indices(env: gym.Env) -> list[int]:
     """
-    Where a MuJoCo locomotion env's observation holds the velocities of its actuated joints: the observation ends
-    with ``qvel``, whose first 3 entries are the root's (x, z, pitch) and the rest the actuated joints'.
+    Where a planar MuJoCo locomotion env's observation (``PLANAR_TASKS``) holds the velocities of its actuated
+    joints: the observation ends with ``qvel``, whose first 3 entries are the root's (x, z, pitch) and the rest the
+    actuated joints'. Other envs (Ant, Humanoid: a free root joint, other observation layouts) are a ``ValueError``.
     """
+    spec_id = env.spec.id if env.spec is not None else None
+    if spec_id not in PLANAR_TASKS:
+        raise ValueError(f"joint_velocity_indices knows the observation layout of {PLANAR_TASKS}, not {spec_id!r}")
     n_observations = int(np.prod(env.observation_space.shape))  # type: ignore[arg-type]
     n_velocities = int(env.unwrapped.model.nv)  # type: ignore[attr-defined]
     n_joints = int(np.prod(env.action_space.shape))  # type: ignore[arg-type]
