@@ -105,6 +105,13 @@ class Run:
     def finished(self) -> bool:
         return self.returncode == 0
 
+    def checkpoint(self) -> Checkpoint | None:
+        """The newest complete checkpoint in the run's newest zoo folder (the one its command resumes), if any."""
+        try:
+            return find_checkpoint(self._zoo_folder(self.command[self.command.index("--env") + 1]))
+        except (FileNotFoundError, ValueError):  # no zoo folder yet, or no command
+            return None
+
     def _zoo_folder(self, env_id: str) -> Path:
         folders = sorted(
             self.folder.glob(f"{self.variant.algo}/{env_id}_*"), key=lambda path: int(path.name.rsplit("_", 1)[1])
@@ -137,9 +144,8 @@ class Run:
         one (its exit status and stderr, to report; it is trained again). A finished run of different settings is an
         error rather than something to delete.
         """
-        try:
-            record = json.loads((self.folder / "run.json").read_text())
-        except (OSError, ValueError):
+        record = _read_record(self.folder)
+        if not record:
             return
         same_command = comparable(record.get("command") or []) == comparable(self.command)
         settings = record.get("settings", self.settings)  # absent from records of older versions
@@ -268,13 +274,12 @@ def resumable_checkpoint(run: Run) -> Checkpoint | None:
 
     if run.returncode is not None and run.returncode >= 0:
         return None
-    folders = [folder for folder in run.folder.glob("*/*_*") if folder.is_dir() and folder.name.rsplit("_", 1)[1].isdigit()]
-    if not folders:
+    checkpoint = run.checkpoint()
+    if checkpoint is None:
         return None
-    checkpoint = find_checkpoint(max(folders, key=lambda folder: int(folder.name.rsplit("_", 1)[1])))
-    arguments = run.command[4:]  # after "python -m sb3_qfunctional.zoo train"
-    config = arguments[arguments.index("--conf-file") + 1] if "--conf-file" in arguments[:-1] else None
-    return checkpoint if checkpoint is not None and resumable(checkpoint, run_identity(arguments, config)) else None
+    yaml_file = run.variant.yaml_file()  # the --conf-file of the command, when it exists (train_command)
+    identity = run_identity(run.command[4:], str(yaml_file) if yaml_file.is_file() else None)  # after "... zoo train"
+    return checkpoint if resumable(checkpoint, identity) else None
 
 
 def _train(run: Run, resume: bool = True) -> Run:
@@ -301,7 +306,7 @@ def _train(run: Run, resume: bool = True) -> Run:
     run.wall_seconds = time.perf_counter() - start + previous_attempts["wall_seconds"]
     run.cpu_seconds = usage.ru_utime + usage.ru_stime + previous_attempts["cpu_seconds"]
     run.stderr_tail = _read_tail(run.folder / "stderr.txt")
-    if run.returncode == 0 and any(find_checkpoint(folder) for folder in run.folder.glob("*/*") if folder.is_dir()):
+    if run.returncode == 0 and run.checkpoint() is not None:
         # The zoo exits 0 after Ctrl-C too, with its checkpoint left: the run is not finished (the next call resumes).
         run.returncode = -int(signal.SIGINT)
     if run.returncode == 0:  # the zoo's rl_model_<steps>_steps.zip snapshots: not needed once the run is done

@@ -88,9 +88,10 @@ class ResumableExperimentManager(ExperimentManager):
         checkpoint = find_checkpoint(folder)
         if checkpoint is None:
             return
-        if not resumable(checkpoint, self.run_identity()):
+        identity = self.run_identity()
+        if not resumable(checkpoint, identity):
             saved = checkpoint.state.get("metadata", {})
-            changed = [key for key, value in self.run_identity().items() if saved.get(key) != value]
+            changed = [key for key, value in identity.items() if saved.get(key) != value]
             print(f"Not resuming {folder}: its checkpoint was saved with another {', '.join(changed)}; starting a new run")
             return
         if checkpoint.num_timesteps >= self.n_timesteps:

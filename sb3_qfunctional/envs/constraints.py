@@ -114,9 +114,10 @@ class ActionConstraintWrapper(gym.Wrapper):
                 sent = np.clip(np.zeros_like(action), space.low, space.high)
         observation, reward, terminated, truncated, info = self.env.step(sent)
         if sent is not action:
-            reward = float(reward) - self._extra_control_cost(action, sent)
+            extra_cost = self._extra_control_cost(action, sent)
+            reward = float(reward) - extra_cost
             if "reward_ctrl" in info:
-                info["reward_ctrl"] = float(info["reward_ctrl"]) - self._extra_control_cost(action, sent)
+                info["reward_ctrl"] = float(info["reward_ctrl"]) - extra_cost
         self._observation = observation
         info["action_feasible"] = feasible
         return observation, reward, terminated, truncated, info
