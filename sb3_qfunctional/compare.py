@@ -26,6 +26,13 @@ each evaluation; ``sb3_qfunctional/experiment_manager.py``), and a run whose pro
 killed, or the run's process stopped by a signal) is resumed from its last checkpoint by the next call, not trained
 again. Its ``run.json`` then counts the time of every attempt up to the checkpoint it resumed from, and lists the
 steps it resumed at. A run that failed with an error is trained again from the start.
+
+Finished runs are also archived, so that a study outlives the machine it ran on: each one copies its record and its
+``evaluations.npz`` (a few kB, no model) to ``--archive-folder`` (default ``<output-dir>/runs``, committed with the
+results) as ``<env>_<steps>/<run folder>/``. A later call, on any machine, reuses an archived run whose command (less
+the paths) and settings are the same, when its log folder holds no finished run; the report names the machines that
+trained the reused runs. An archived run has no model: the tools that load trained models (``policy_quality``,
+``sampling_sweep``) need its log folder.
 """
 
 import argparse
@@ -39,6 +46,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -52,6 +60,7 @@ from sb3_qfunctional.reporting import command_line, library_versions, machine_de
 
 DEFAULT_LOG_FOLDER = Path("logs/compare")
 DEFAULT_OUTPUT_DIR = Path("benchmarks/results")
+ARCHIVE_FOLDER_NAME = "runs"  # the archive's default place: <output dir>/runs
 
 
 @dataclass(frozen=True)
@@ -100,6 +109,9 @@ class Run:
     returncode: int | None = None  # None: not run (yet)
     stderr_tail: str = ""
     reused: bool = False
+    archive: Path | None = None  # where the finished run's record and evaluations are archived (None: not archived)
+    archived: bool = False  # reused from the archive rather than from its log folder
+    machine: str = ""  # the machine that trained it, where recorded
 
     @property
     def finished(self) -> bool:
@@ -122,11 +134,20 @@ class Run:
 
     def evaluations(self, env_id: str) -> tuple[np.ndarray, np.ndarray]:
         """Timesteps ``[n_evals]`` and mean deterministic returns ``[n_evals]`` from the zoo's ``evaluations.npz``."""
-        data = np.load(self._zoo_folder(env_id) / "evaluations.npz")
+        if self.archived and self.archive is not None:
+            path = self.archive / "evaluations.npz"
+        else:
+            path = self._zoo_folder(env_id) / "evaluations.npz"
+        data = np.load(path)
         return data["timesteps"], data["results"].mean(axis=1)
 
     def model_path(self, env_id: str) -> Path:
         """The final model the zoo saved (``<env>.zip``), for loading with ``Algorithm.load``."""
+        if self.archived:
+            raise FileNotFoundError(
+                f"{self.variant.label} seed {self.seed} was reused from the archive {self.archive}, which keeps no "
+                f"model; train it here (--rerun, or delete its archive folder) to have one under {self.folder}"
+            )
         return self._zoo_folder(env_id) / f"{env_id}.zip"
 
     def load_model(self, env_id: str, **kwargs: Any) -> Any:
@@ -142,9 +163,13 @@ class Run:
         """
         Take the outcome of an earlier call from this folder's ``run.json``: a finished run (``reused``), or a failed
         one (its exit status and stderr, to report; it is trained again). A finished run of different settings is an
-        error rather than something to delete.
+        error rather than something to delete. Where the folder holds no finished run, the archive's run of the same
+        command and settings is taken instead (``archived``); a finished run that the archive lacks is archived.
         """
         record = _read_record(self.folder)
+        if not record or record.get("returncode") != 0:
+            if self._load_archived():
+                return
         if not record:
             return
         same_command = comparable(record.get("command") or []) == comparable(self.command)
@@ -156,10 +181,34 @@ class Run:
             )
         if record.get("returncode") == 0:
             self.wall_seconds, self.cpu_seconds = record["wall_seconds"], record["cpu_seconds"]
-            self.returncode, self.reused = 0, True
+            self.returncode, self.reused, self.machine = 0, True, record.get("machine", "")
+            if self.archive is not None and not _read_record(self.archive):
+                self.save_to_archive(record)  # finished before archiving existed, or archived elsewhere
         else:
             self.returncode = record.get("returncode")
             self.stderr_tail = _read_tail(self.folder / "stderr.txt")
+
+    def _load_archived(self) -> bool:
+        """Take the run from the archive when it holds a finished run of the same command and settings."""
+        record = _read_record(self.archive) if self.archive is not None else {}
+        if record.get("returncode") != 0:
+            return False
+        if record.get("command") != portable(self.command) or record.get("settings") != self.settings:
+            print(f"{self.archive}: an archived run of other settings; not reused", file=sys.stderr)
+            return False
+        self.wall_seconds, self.cpu_seconds = _seconds(record["wall_seconds"]), _seconds(record["cpu_seconds"])
+        self.returncode, self.reused, self.archived, self.machine = 0, True, True, record.get("machine", "")
+        return True
+
+    def save_to_archive(self, record: dict[str, Any]) -> None:
+        """Copy a finished run's record (its command made portable) and ``evaluations.npz`` to the archive."""
+        if self.archive is None:
+            return
+        env_id = self.command[self.command.index("--env") + 1]
+        self.archive.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(self._zoo_folder(env_id) / "evaluations.npz", self.archive / "evaluations.npz")
+        record = {**record, "command": portable(self.command)}
+        (self.archive / "run.json").write_text(json.dumps(record, indent=1) + "\n")
 
     @property
     def settings(self) -> dict[str, str]:
@@ -176,6 +225,11 @@ def _read_record(folder: Path) -> dict[str, Any]:
         return dict(json.loads((folder / "run.json").read_text()))
     except (OSError, ValueError):
         return {}
+
+
+def _seconds(value: float | None) -> float:
+    """A recorded duration; NaN where the record has none (a run reconstructed from a committed CSV)."""
+    return float("nan") if value is None else float(value)
 
 
 def _read_tail(path: Path, n_chars: int = 3000) -> str:
@@ -197,6 +251,23 @@ def comparable(command: Sequence[str]) -> list[str]:
     for index, argument in enumerate(command[:-1]):
         if argument == "-f":
             command[index + 1] = str(Path(command[index + 1]).resolve())
+    return command
+
+
+def portable(command: Sequence[str]) -> list[str]:
+    """
+    ``comparable`` without this machine's paths, for the archive: the run folder becomes ``<run folder>`` (the
+    archive's own folder names the run) and the YAML file its path from the ``hyperparams`` folder (its contents are
+    compared through the settings' hash).
+    """
+    command = comparable(command)
+    for index, argument in enumerate(command[:-1]):
+        if argument == "-f":
+            command[index + 1] = "<run folder>"
+        elif argument == "--conf-file":
+            parts = Path(command[index + 1]).parts
+            if "hyperparams" in parts:
+                command[index + 1] = "/".join(parts[len(parts) - 1 - parts[::-1].index("hyperparams") :])
     return command
 
 
@@ -312,10 +383,12 @@ def _train(run: Run, resume: bool = True) -> Run:
     if run.returncode == 0:  # the zoo's rl_model_<steps>_steps.zip snapshots: not needed once the run is done
         for snapshot in run.folder.glob("*/*/rl_model_*_steps.zip"):
             snapshot.unlink()
+    run.machine = machine_description()
     record = {
         "command": run.command,
         "settings": run.settings,
         "libraries": library_versions(),  # recorded, not compared: an upgrade does not invalidate finished runs
+        "machine": run.machine,
         "returncode": run.returncode,
         "wall_seconds": run.wall_seconds,
         "cpu_seconds": run.cpu_seconds,
@@ -323,6 +396,8 @@ def _train(run: Run, resume: bool = True) -> Run:
         "finished_at": datetime.datetime.now().isoformat(timespec="seconds"),
     }
     (run.folder / "run.json").write_text(json.dumps(record, indent=1) + "\n")
+    if run.finished:
+        run.save_to_archive(record)
     return run
 
 
@@ -340,6 +415,7 @@ def run_all(
     only: Collection[str] | None = None,
     first_seed: int = 0,
     save_freq: int = 0,
+    archive_folder: Path | None = None,
 ) -> list[Run]:
     """
     Train (or reuse) every (variant, seed) run; seed-major order, so an interrupted call leaves whole seeds.
@@ -355,6 +431,8 @@ def run_all(
         that are not reported)
     :param save_freq: steps between the checkpoints that a killed run resumes from (0: none; a killed run is then
         trained again from the start)
+    :param archive_folder: where finished runs are archived and looked up (``<archive_folder>/<env>_<steps>/<run
+        folder>``; None: no archive)
     """
     labels = [variant.label for variant in variants]
     if len(set(labels)) != len(labels):
@@ -363,7 +441,9 @@ def run_all(
     runs = []
     for seed in range(first_seed, first_seed + seeds):
         for variant in variants:
-            run = Run(variant, seed, root / f"{variant.folder or variant.label}_seed{seed}")
+            name = f"{variant.folder or variant.label}_seed{seed}"
+            archive = Path(archive_folder) / root.name / name if archive_folder is not None else None
+            run = Run(variant, seed, root / name, archive=archive)
             run.command = train_command(env_id, variant, seed, steps, eval_freq, eval_episodes, run.folder, save_freq)
             if not rerun:
                 run.load_record()
@@ -403,9 +483,15 @@ def summarise(runs: Sequence[Run], env_id: str, steps: int) -> Summary:
         n_evals = min(len(timesteps) for timesteps, _ in series)
         summary.curves[label] = (series[0][0][:n_evals], np.stack([returns[:n_evals] for _, returns in series]))
         summary.final_returns[label] = summary.curves[label][1][:, -1]
-        summary.wall_speed[label] = float(np.mean([steps / run.wall_seconds for run in done]))
-        summary.cpu_speed[label] = float(np.mean([steps / run.cpu_seconds for run in done]))
+        summary.wall_speed[label] = _mean_speed(steps, [run.wall_seconds for run in done])
+        summary.cpu_speed[label] = _mean_speed(steps, [run.cpu_seconds for run in done])
     return summary
+
+
+def _mean_speed(steps: int, seconds: list[float]) -> float:
+    """Mean steps per second over the runs whose time is recorded (NaN when none is)."""
+    known = [steps / value for value in seconds if np.isfinite(value)]
+    return float(np.mean(known)) if known else float("nan")
 
 
 def iqm_with_ci(final_returns: dict[str, np.ndarray], reps: int) -> dict[str, tuple[float, float, float]]:
@@ -488,8 +574,12 @@ def results_row(label: str, summary: Summary, iqm: dict[str, tuple[float, float,
     spread = values.std(ddof=1) if len(values) > 1 else 0.0
     return (
         f"| {label} | {len(values)} | {values.mean():.1f} ± {spread:.1f} | {point:.1f} [{low:.1f}, {high:.1f}] "
-        f"| {summary.wall_speed[label]:.0f} | {summary.cpu_speed[label]:.0f} |"
+        f"| {_speed_text(summary.wall_speed[label])} | {_speed_text(summary.cpu_speed[label])} |"
     )
+
+
+def _speed_text(speed: float) -> str:
+    return f"{speed:.0f}" if np.isfinite(speed) else "not recorded"
 
 
 def unfinished_lines(runs: Sequence[Run]) -> list[str]:
@@ -534,6 +624,11 @@ def add_run_arguments(
     parser.add_argument("--params", nargs="*", default=[], help="passed to every run's -params (e.g. learning_starts:100)")
     parser.add_argument("--log-folder", type=Path, default=DEFAULT_LOG_FOLDER)
     parser.add_argument("--output-dir", type=Path, default=DEFAULT_OUTPUT_DIR)
+    parser.add_argument(
+        "--archive-folder", type=Path, default=None,
+        help=f"where finished runs' records and evaluations are archived and reused from (default: <output-dir>/"
+        f"{ARCHIVE_FOLDER_NAME})",
+    )  # fmt: skip
     parser.add_argument("--bootstrap-reps", type=int, default=2000)
     parser.add_argument("--rerun", action="store_true", help="retrain runs that have already finished")
     parser.add_argument("--report-only", action="store_true", help="train nothing; report the runs finished so far")
@@ -563,7 +658,7 @@ def run_from_args(args: argparse.Namespace, variants: Sequence[Variant], only: C
     return run_all(
         args.env, variants, args.seeds, args.steps, args.eval_freq, args.eval_episodes, args.log_folder,
         jobs=args.jobs, rerun=args.rerun, train=not args.report_only, only=only, first_seed=args.first_seed,
-        save_freq=args.save_freq,
+        save_freq=args.save_freq, archive_folder=args.archive_folder or args.output_dir / ARCHIVE_FOLDER_NAME,
     )  # fmt: skip
 
 
@@ -596,6 +691,9 @@ def run_counts(runs: Sequence[Run]) -> str:
     reused = sum(run.reused for run in runs)
     trained = sum(run.finished and not run.reused for run in runs)
     text = f"{trained} runs trained by this call, {reused} reused from earlier calls with the same command"
+    here = machine_description()
+    elsewhere = Counter(run.machine or "a machine not recorded" for run in runs if run.reused and run.machine != here)
+    text += "".join(f"; {count} of them trained on {machine}" for machine, count in elsewhere.items())
     stop_files = {run.folder.parent / "STOP" for run in runs if (run.folder.parent / "STOP").exists()}
     return text + "".join(f"; {path} exists, so no new runs were started" for path in sorted(stop_files))
 

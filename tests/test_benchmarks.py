@@ -14,7 +14,17 @@ from torch import nn
 
 from benchmarks import ablations, action_optimizers, policy_quality, sampling_sweep, speed, sweeps
 from sb3_qfunctional import QFunctionalTD3, reporting
-from sb3_qfunctional.compare import Run, Variant, run_all, run_counts, run_one, train_command, unfinished_lines
+from sb3_qfunctional.compare import (
+    Run,
+    Variant,
+    portable,
+    run_all,
+    run_counts,
+    run_one,
+    train_command,
+    unfinished_lines,
+    write_results,
+)
 from sb3_qfunctional.zoo import hyperparams_file
 
 
@@ -200,6 +210,45 @@ def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
         Variant("td3 fast", "td3")
     with pytest.raises(ValueError, match="unique"):
         run_all(variants=[variant, variant], **arguments)
+
+
+def test_finished_runs_are_archived_and_reused_from_the_archive_on_another_machine(tmp_path):
+    import shutil
+
+    archive = tmp_path / "results" / "runs"
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, archive_folder=archive)
+    variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))
+    first = run_all(variants=[variant], log_folder=tmp_path / "logs", **arguments)[0]
+    assert first.finished and first.archive == archive / "Pendulum-v1_200" / "td3_seed0"
+    record = json.loads((first.archive / "run.json").read_text())
+    assert record["command"] == portable(first.command) and record["returncode"] == 0
+    assert str(tmp_path) not in json.dumps(record["command"]) and "<run folder>" in record["command"]
+    assert record["machine"] == reporting.machine_description()
+    # a new machine: no log folder at all, only the committed archive
+    elsewhere = run_all(variants=[variant], log_folder=tmp_path / "other_logs", **arguments)[0]
+    assert elsewhere.reused and elsewhere.archived and elsewhere.cpu_seconds == first.cpu_seconds
+    for got, expected in zip(elsewhere.evaluations("Pendulum-v1"), first.evaluations("Pendulum-v1"), strict=True):
+        np.testing.assert_array_equal(got, expected)
+    with pytest.raises(FileNotFoundError, match="keeps no model"):
+        elsewhere.model_path("Pendulum-v1")
+    record["machine"] = "another machine"
+    (first.archive / "run.json").write_text(json.dumps(record))
+    reused = run_all(variants=[variant], log_folder=tmp_path / "x", train=False, **arguments)
+    assert "1 of them trained on another machine" in run_counts(reused)
+    # other settings are not taken from the archive: that run is trained (and then replaces the archived one)
+    changed = Variant("td3", "td3", ("learning_starts:100", "batch_size:16"))
+    assert run_all(variants=[changed], log_folder=tmp_path / "x", train=False, **arguments)[0].returncode is None
+    # a run that finished before the archive existed is archived when a later call reads its record
+    shutil.rmtree(first.archive)
+    again = run_all(variants=[variant], log_folder=tmp_path / "logs", **arguments)[0]
+    assert again.reused and not again.archived and json.loads((first.archive / "run.json").read_text())["returncode"] == 0
+    # a reconstructed record without timings: reported as not recorded
+    record.update(wall_seconds=None, cpu_seconds=None)
+    (first.archive / "run.json").write_text(json.dumps(record))
+    runs = run_all(variants=[variant], log_folder=tmp_path / "y", train=False, **arguments)
+    assert runs[0].archived and np.isnan(runs[0].cpu_seconds)
+    table, _ = write_results(runs, "Pendulum-v1", 200, "table", tmp_path, bootstrap_reps=10)
+    assert "| td3 | 1 |" in "\n".join(table) and "not recorded" in "\n".join(table)
 
 
 def test_a_failed_run_is_reported_with_its_error_and_retrained(tmp_path):
