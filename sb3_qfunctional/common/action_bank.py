@@ -8,6 +8,8 @@ It is derivable (random actions and a deterministic basis), so it is rebuilt whe
 and never written to the saved zip.
 """
 
+from collections.abc import Callable
+
 import torch as th
 from torch import nn
 
@@ -109,6 +111,21 @@ class ActionBank(nn.Module):
             return self.actions[indices], self.features[indices]
         start = int(th.randint(self.size - n_samples + 1, (1,)).item())
         return self.actions[start : start + n_samples], self.features[start : start + n_samples]
+
+    def restrict(self, feasible: Callable[[th.Tensor], th.Tensor]) -> float:
+        """
+        Keep only the feasible actions of a state-independent constraint (``common.action_constraints``), so that every
+        later draw is feasible. The kept actions are still i.i.d. uniform, on the feasible set.
+
+        :param feasible: actions ``[n, d]`` -> bool ``[n]`` (called on chunks of the bank)
+        :return: the fraction of the bank that was feasible
+        """
+        size = self.size
+        with th.no_grad():
+            keep = th.cat([feasible(self.actions[start : start + _BUILD_CHUNK]) for start in range(0, size, _BUILD_CHUNK)])
+        self.actions, self.features = self.actions[keep], self.features[keep]
+        self.size = int(self.actions.shape[0])
+        return self.size / size
 
     def extra_repr(self) -> str:
         return f"size={self.size}"

@@ -20,8 +20,16 @@ from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
-from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
+from stable_baselines3.common.utils import get_parameters_by_name, obs_as_tensor, polyak_update
 
+from sb3_qfunctional.common.action_constraints import (
+    AUTO,
+    ConstraintMask,
+    VecNormalizeObservations,
+    feasible_noisy_actions,
+    feasible_uniform_actions,
+    resolve_action_constraint,
+)
 from sb3_qfunctional.common.action_optimizers import make_action_optimizer
 from sb3_qfunctional.common.finite_checks import UpdateChecks, check_env_values
 from sb3_qfunctional.common.policies import (
@@ -44,6 +52,7 @@ ALGORITHM_POLICY_KWARGS = {
     "target_network": "target_network",
     "action_optimizer": "action_optimizer",
     "action_optimizer_kwargs": "action_optimizer_kwargs",
+    "action_constraint": "action_constraint",
 }
 
 
@@ -152,7 +161,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ``action_noise`` is given. ``"auto"`` / ``"auto_<init>"``: the same, with ``log tau`` learned (like SAC) so
         that the policy's entropy tracks ``target_entropy``.
     :param target_entropy: entropy the learned temperature aims for; ``"auto"`` is ``d log 2 - log(n_action_samples) / 2``
-        (see ``default_target_entropy``), resolved when the model is built (it does not follow a later change of
+        (see ``default_target_entropy``; plus the log of the bank's feasible fraction under a state-independent
+        ``action_constraint``), resolved when the model is built (it does not follow a later change of
         ``n_action_samples``). Entropies are differential, estimated from the candidates (see
         ``selection.boltzmann_entropy``).
     :param target_network: ``True`` (default): targets come from a Polyak-averaged copy of the coefficient networks.
@@ -168,6 +178,15 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ``min_std`` (``"cem"``); ``n_starts``, ``n_iterations``, ``step_size`` (``"gradient"``); and, for both,
         ``refine_targets`` (default ``False``): also refine the maximiser of each next state's target Q, whose value
         then joins the sampled ones before the max or top-n mean
+    :param action_constraint: a constrained action space (``common.action_constraints``). ``"auto"`` (default): the
+        constraint the env declares (``sb3_qfunctional.envs.ActionConstraintWrapper``), if any; ``None``: none, even
+        where the env declares one; or a callable ``constraint(actions [K, d], observations [B, ...]) -> bool mask``
+        of shape ``[K]`` (state-independent) or ``[B, K]``, with actions and observations in the env's own units
+        (un-normalised where ``VecNormalize`` is used). Every action sent to the env is then feasible: the random
+        warm-up (rejection sampling), greedy and Boltzmann acting, the exploration noise (redrawn up to
+        ``MAX_NOISE_REDRAWS`` times, then left out), the action optimizer (an infeasible refinement is rejected) and
+        ``predict``; the targets bootstrap from the next states' feasible candidates only. Saved with the model
+        (SB3 saves callables with cloudpickle).
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
         If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
@@ -215,6 +234,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         target_network: bool = True,
         action_optimizer: str | None = None,
         action_optimizer_kwargs: dict[str, Any] | None = None,
+        action_constraint: Any = AUTO,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -291,6 +311,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_tensor: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Adam | None = None
+        self.action_constraint = resolve_action_constraint(action_constraint, self.env)
+        if self.action_constraint is not None and _init_setup_model:
+            # Probed here, before the replay buffer is allocated: a wrong output is a clear error at once.
+            ConstraintMask(self.action_constraint, cast(spaces.Box, self.action_space), self.observation_space)
         if _init_setup_model:
             self._setup_model()
 
@@ -342,11 +366,13 @@ class BaseQFunctional(OffPolicyAlgorithm):
             "target_network": self.target_network,
             "action_optimizer": self.action_optimizer,
             "action_optimizer_kwargs": self.action_optimizer_kwargs,
+            "action_constraint": self.action_constraint,
         }
         try:
             super()._setup_model()
         finally:
             self.policy_kwargs = user_policy_kwargs
+        self._set_observation_unnormalizer()
         self._setup_ent_coef()
         if self.action_noise is None and self.exploration_noise > 0 and self.ent_coef is None:
             # Paper Table 2: N(0, 0.05) around the greedy action, in the scaled [-1, 1] space, where SB3 adds it.
@@ -363,6 +389,15 @@ class BaseQFunctional(OffPolicyAlgorithm):
             self.batch_norm_stats = get_parameters_by_name(self.q_net, ["running_", "ra_mean", "ra_var"])
             self.batch_norm_stats_target = get_parameters_by_name(self.q_net_target, ["running_", "ra_mean", "ra_var"])
 
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        super().set_env(env, force_reset)
+        self._set_observation_unnormalizer()
+
+    def _set_observation_unnormalizer(self) -> None:
+        """Let a state-dependent constraint read the observations in the env's units, through ``VecNormalize``."""
+        vec_normalize = self._vec_normalize_env
+        self.policy.observation_unnormalizer = None if vec_normalize is None else VecNormalizeObservations(vec_normalize)
+
     def _setup_ent_coef(self) -> None:
         """The temperature of the soft variant: a fixed tensor, or a learned ``log tau`` with its optimizer (as SAC)."""
         parsed = parse_ent_coef(self.ent_coef)
@@ -371,6 +406,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
         learned, initial = parsed
         if self.target_entropy == "auto":
             self.target_entropy = default_target_entropy(self.policy.action_dim, self.n_action_samples)
+            if self.policy.bank_feasible_fraction is not None:  # the same place in the range of a smaller set
+                self.target_entropy += math.log(self.policy.bank_feasible_fraction)
         self.target_entropy = float(self.target_entropy)
         if learned:
             self.log_ent_coef = th.log(th.full((1,), initial, device=self.device)).requires_grad_(True)
@@ -389,20 +426,23 @@ class BaseQFunctional(OffPolicyAlgorithm):
         self.q_net = self.policy.q_net
         self.q_net_target = self.policy.q_net_target
 
-    def _state_value(self, next_q_values: th.Tensor, temperature: th.Tensor | None = None) -> th.Tensor:
+    def _state_value(
+        self, next_q_values: th.Tensor, temperature: th.Tensor | None = None, n_feasible: th.Tensor | None = None
+    ) -> th.Tensor:
         """
         The bootstrapped value of each next state from its sampled target Q-values: the minimum over the critics
         (for one critic, its values), then the soft value of Eq. 7 at ``temperature``, or the hard reduction of
-        the algorithm when ``temperature`` is ``None``.
+        the algorithm when ``temperature`` is ``None``. Infeasible candidates are ``-inf`` and left out.
 
         :param next_q_values: ``[n_critics, batch, n_bootstrap_samples]``
         :param temperature: the entropy coefficient, or ``None``
+        :param n_feasible: ``[batch]``, each state's number of feasible candidates (``None``: all are)
         :return: ``[batch]``
         """
         q_values = combine_critics_min(next_q_values)
         if temperature is None:
             return self._hard_state_value(q_values)
-        return soft_value(q_values, temperature)
+        return soft_value(q_values, temperature, n_feasible)
 
     def _hard_state_value(self, q_values: th.Tensor) -> th.Tensor:
         """
@@ -419,6 +459,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         self._update_learning_rate(optimizers)
 
         losses, q_means, target_means = [], [], []
+        feasible_counts: list[th.Tensor] = []
         entropies, ent_coefs, ent_coef_losses = [], [], []
         checks, first_update = UpdateChecks(), self._n_updates + 1
         for _ in range(gradient_steps):
@@ -430,7 +471,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
 
             coefficients, next_coefficients = self._coefficients(replay_data.observations, replay_data.next_observations)
             with th.no_grad():
-                next_values = self._next_state_values(next_coefficients, temperature).unsqueeze(1)  # [B, 1]
+                next_observations = self.policy.constraint_observations(replay_data.next_observations)
+                next_values = self._next_state_values(
+                    next_coefficients, temperature, next_observations, feasible_counts
+                )  # [B]
+                next_values = next_values.unsqueeze(1)  # [B, 1]
                 target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values  # [B, 1]
 
             action_features = self.policy.basis(replay_data.actions)  # [B, F]
@@ -451,7 +496,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
             q_means.append(current_q_values.detach().mean())
             target_means.append(target_q_values.mean())
             if temperature is not None:
-                entropy = self._policy_entropy(coefficients.detach(), temperature)  # [B]
+                observations = self.policy.constraint_observations(replay_data.observations)
+                entropy = self._policy_entropy(coefficients.detach(), temperature, observations)  # [B]
                 entropies.append(entropy.mean())
                 ent_coefs.append(temperature)
                 if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
@@ -476,6 +522,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
             self.logger.record("train/critic_loss", float(host[0]))
             self.logger.record("train/q_mean", float(host[1]))
             self.logger.record("train/target_q_mean", float(host[2]))
+        if self.policy.bank_feasible_fraction is not None:
+            self.logger.record("train/bank_feasible_fraction", self.policy.bank_feasible_fraction)
+        if feasible_counts:  # of the first draw and any extra ones, over the batches' next states
+            feasible_fraction = th.cat(feasible_counts).float().mean() / self.n_bootstrap_samples
+            self.logger.record("train/feasible_fraction", feasible_fraction.item())
         if entropies:
             self.logger.record("train/entropy", th.stack(entropies).mean().item())
             self.logger.record("train/ent_coef", th.stack(ent_coefs).mean().item())
@@ -500,38 +551,95 @@ class BaseQFunctional(OffPolicyAlgorithm):
         coefficients, next_coefficients = joint.chunk(2, dim=1)
         return coefficients, next_coefficients.detach()
 
-    def _next_state_values(self, next_coefficients: th.Tensor, temperature: th.Tensor | None) -> th.Tensor:
+    def _next_state_values(
+        self,
+        next_coefficients: th.Tensor,
+        temperature: th.Tensor | None,
+        next_observations: PyTorchObs | None = None,
+        feasible_counts: list[th.Tensor] | None = None,
+    ) -> th.Tensor:
         """
         The bootstrapped value of each next state from ``n_bootstrap_samples`` shared candidates, and, when the action
-        optimizer refines targets, the refined maximiser of each state as one more candidate.
+        optimizer refines targets, the refined maximiser of each state as one more candidate. Under an action
+        constraint, from the feasible candidates only.
 
         :param next_coefficients: ``[n_critics, B, F]``
+        :param next_observations: the next states in the env's units, for a state-dependent constraint
+        :param feasible_counts: a list that receives each state's number of feasible sampled candidates ``[B]``
+            (masked draws only), for the log
         :return: ``[B]``
         """
         # One candidate set shared by the whole batch: target Q is one GEMM [n_critics, B, F] @ [F, K].
         candidates, candidate_features = self.policy.sample_candidates(self.n_bootstrap_samples)  # [K, d], [K, F]
         next_q_values = self.policy.evaluate_shared(next_coefficients, candidate_features)  # [n_critics, B, K]
+        n_feasible = None
+        if self.policy.masks_candidates:
+            next_q_values, candidates, n_feasible = self.policy.mask_infeasible(
+                next_coefficients, candidates, next_q_values, next_observations, "n_bootstrap_samples"
+            )  # -inf where infeasible: [n_critics, B, K'], [K', d], [B]
+            if feasible_counts is not None:
+                feasible_counts.append(n_feasible)
         optimizer = self.policy.action_optimizer
         if optimizer is not None and optimizer.refine_targets:
             # Refined for the mean of the critics (the Q of their mean coefficients), as acting is
             mean_coefficients = next_coefficients.mean(dim=0)  # [B, F]
-            mean_q_values = self.policy.evaluate_shared(mean_coefficients, candidate_features)  # [B, K]
+            mean_q_values = next_q_values.mean(dim=0)  # [B, K'], the Q of the mean coefficients
             refined, _ = optimizer.refine(mean_coefficients, self.policy.basis, candidates, mean_q_values)  # [B, d]
             refined_q_values = self.policy.evaluate_paired(next_coefficients, self.policy.basis(refined))  # [n_critics, B]
-            next_q_values = th.cat([next_q_values, refined_q_values.unsqueeze(-1)], dim=-1)  # [n_critics, B, K + 1]
-        return self._state_value(next_q_values, temperature)
+            if self.policy.constraint is not None:  # an infeasible refinement does not count
+                feasible = self.policy.constraint.paired(refined, next_observations)  # [B]
+                refined_q_values = refined_q_values.masked_fill(~feasible, -th.inf)
+                n_feasible = None if n_feasible is None else n_feasible + feasible
+            next_q_values = th.cat([next_q_values, refined_q_values.unsqueeze(-1)], dim=-1)  # [n_critics, B, K' + 1]
+        return self._state_value(next_q_values, temperature, n_feasible)
 
-    def _policy_entropy(self, coefficients: th.Tensor, temperature: th.Tensor) -> th.Tensor:
+    def _policy_entropy(
+        self, coefficients: th.Tensor, temperature: th.Tensor, observations: PyTorchObs | None = None
+    ) -> th.Tensor:
         """
         Entropy of the acting policy (Boltzmann over ``n_action_samples`` fresh candidates, for the mean of the
-        critics) at the batch's states.
+        critics, feasible ones only under a constraint) at the batch's states.
 
         :param coefficients: ``[n_critics, B, F]`` (detached)
+        :param observations: the states in the env's units, for a state-dependent constraint
         :return: ``[B]``
         """
-        _, features = self.policy.sample_candidates(self.n_action_samples)
-        q_values = self.policy.evaluate_shared(coefficients.mean(dim=0), features)  # [B, K]
-        return boltzmann_entropy(q_values, temperature, self.policy.action_dim)
+        mean_coefficients = coefficients.mean(dim=0)  # [B, F]
+        candidates, features = self.policy.sample_candidates(self.n_action_samples)
+        q_values = self.policy.evaluate_shared(mean_coefficients, features)  # [B, K]
+        if self.policy.masks_candidates:
+            q_values, _, _ = self.policy.mask_infeasible(mean_coefficients, candidates, q_values, observations)
+        entropy = boltzmann_entropy(q_values, temperature, self.policy.action_dim)
+        if self.policy.bank_feasible_fraction is not None:  # the candidates are uniform on the feasible set alone
+            entropy = entropy + math.log(self.policy.bank_feasible_fraction)
+        return entropy
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """
+        SB3's exploration, with feasible actions only under an action constraint: the random warm-up samples the
+        feasible set (rejection), the policy acts among feasible candidates, and infeasible noise is redrawn.
+
+        :return: the action for the env and the scaled action for the replay buffer
+        """
+        constraint = self.policy.constraint
+        if constraint is None:
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        assert self._last_obs is not None, "self._last_obs was not set"
+        # The observations in the env's own units: the replay buffer's un-normalised copy under VecNormalize
+        raw_obs = self._last_original_obs if self._vec_normalize_env is not None else self._last_obs
+        assert raw_obs is not None
+        observations = obs_as_tensor(raw_obs, self.device)
+        if self.num_timesteps < learning_starts:
+            scaled = feasible_uniform_actions(constraint, n_envs, observations, self.n_action_samples, self.device)
+        else:
+            unscaled, _ = self.policy.predict(self._last_obs, deterministic=False, constraint_observation=raw_obs)
+            scaled = th.as_tensor(self.policy.scale_action(unscaled), dtype=th.float32, device=self.device)
+        if action_noise is not None:
+            scaled = feasible_noisy_actions(constraint, scaled, action_noise, observations)
+        buffer_action = scaled.cpu().numpy()
+        return self.policy.unscale_action(buffer_action), buffer_action
 
     def learn(
         self: SelfBaseQFunctional,

@@ -10,6 +10,7 @@ Shapes to keep in view::
 """
 
 import warnings
+from collections.abc import Callable
 from typing import Any, cast
 
 import numpy as np
@@ -26,11 +27,13 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_qfunctional.common.action_bank import DEFAULT_BANK_MEMORY_MB, ActionBank, resolve_bank_size
+from sb3_qfunctional.common.action_constraints import ConstraintMask, mask_rows
 from sb3_qfunctional.common.action_optimizers import ActionOptimizer, make_action_optimizer
 from sb3_qfunctional.common.bases import ActionBasis, evaluate_paired, evaluate_per_state, evaluate_shared, make_basis
 from sb3_qfunctional.common.selection import boltzmann_index, greedy_index
 from sb3_qfunctional.common.torch_layers import NORMALIZATIONS, EnsembleMLP
 from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int
+from sb3_qfunctional.envs.constraints import ActionConstraint
 
 DEFAULT_BASIS = "legendre"
 DEFAULT_RANK = 3
@@ -262,6 +265,10 @@ class QFunctionalPolicy(BasePolicy):
     :param action_optimizer: ``None``, ``"cem"`` or ``"gradient"``: refine the best sampled candidates of each
         state when acting greedily (see ``action_optimizers``; set by the algorithm's keyword of the same name)
     :param action_optimizer_kwargs: the optimizer's settings
+    :param action_constraint: ``None``, or ``constraint(actions, observations) -> mask`` (``common.action_constraints``,
+        set by the algorithm's keyword of the same name): every action the policy returns is feasible. A
+        state-independent constraint restricts the action bank and the deterministic candidates once, here; a
+        state-dependent one masks each draw, at the observations in the env's own units (see ``predict``).
     """
 
     action_space: spaces.Box
@@ -299,6 +306,7 @@ class QFunctionalPolicy(BasePolicy):
         target_network: bool = True,
         action_optimizer: str | None = None,
         action_optimizer_kwargs: dict[str, Any] | None = None,
+        action_constraint: ActionConstraint | None = None,
     ):
         super().__init__(
             observation_space,
@@ -337,18 +345,54 @@ class QFunctionalPolicy(BasePolicy):
         size = bank_size_for(self.basis, use_action_bank, bank_size, bank_memory_mb, self.n_action_samples)
         self.use_action_bank = size is not None
         self.bank = None if size is None else ActionBank(self.basis, size)
+        self._setup_action_constraint(action_constraint)
 
         # The fixed candidates of predict(deterministic=True) are saved with the policy; their features are
         # derived, so they are recomputed after loading instead of saved.
-        self.register_buffer("deterministic_candidates", self._draw_candidates(self.n_action_samples))
+        self.register_buffer("deterministic_candidates", self._draw_deterministic_candidates(self.n_action_samples))
         self.register_buffer("deterministic_features", self.basis(self.deterministic_candidates), persistent=False)
         self.register_load_state_dict_pre_hook(QFunctionalPolicy._before_load_state_dict)
         self.register_load_state_dict_post_hook(QFunctionalPolicy._after_load_state_dict)
         self.register_buffer("temperature", th.tensor(check_finite_number("temperature", temperature, minimum=0.0)))
         self._build(lr_schedule)
 
-    def _draw_candidates(self, n_samples: int) -> th.Tensor:
-        return th.rand(n_samples, self.action_dim, device=self.basis.scale.device) * 2 - 1
+    def _draw_candidates(self, n_samples: int, generator: th.Generator | None = None) -> th.Tensor:
+        device = self.basis.scale.device
+        return th.rand(n_samples, self.action_dim, device=device, generator=generator) * 2 - 1
+
+    def _setup_action_constraint(self, action_constraint: ActionConstraint | None) -> None:
+        """
+        Probe the constraint (a clear error for a wrong output) and, when it does not depend on the state and there is
+        a bank, keep the bank's feasible actions only: every draw is then feasible, and nothing is masked later.
+        """
+        self.action_constraint = action_constraint
+        self.constraint = None
+        if action_constraint is not None:
+            self.constraint = ConstraintMask(action_constraint, self.action_space, self.observation_space)
+        #: the fraction of the bank that a state-independent constraint admitted (``None``: not restricted)
+        self.bank_feasible_fraction: float | None = None
+        #: whether each draw is masked (a state-dependent constraint, or a state-independent one with no bank)
+        self.masks_candidates = self.constraint is not None
+        #: the observations in the env's units, from the algorithm's ``VecNormalize`` (``None``: as given)
+        self.observation_unnormalizer: Callable[[PyTorchObs], PyTorchObs] | None = None
+        self._env_observation: PyTorchObs | None = None
+        if self.constraint is None or not self.constraint.state_independent or self.bank is None:
+            return
+        size = self.bank.size
+        self.bank_feasible_fraction = self.bank.restrict(self.constraint.filter)
+        if self.bank.size == 0:
+            raise ValueError(
+                f"The action constraint admits none of the action bank's {size} uniform actions: its feasible set is "
+                "empty, or too small to sample (check the constraint's units: it receives actions in the env's own "
+                f"units, within the bounds {self.action_space.low} to {self.action_space.high})"
+            )
+        self.masks_candidates = False
+
+    def _draw_deterministic_candidates(self, n_samples: int) -> th.Tensor:
+        """The fixed candidates of ``predict(deterministic=True)``: from the restricted bank under a constraint."""
+        if self.bank is not None and self.bank_feasible_fraction is not None:
+            return self.bank.sample(n_samples)[0].clone()
+        return self._draw_candidates(n_samples)
 
     @staticmethod
     def _before_load_state_dict(module: nn.Module, state_dict: dict[str, Any], prefix: str, *_args: Any) -> None:
@@ -469,8 +513,84 @@ class QFunctionalPolicy(BasePolicy):
         (e.g. to sweep the number of samples at evaluation time, paper Figure 6).
         """
         self.n_action_samples = check_positive_int("n_action_samples", n_action_samples)
-        self.deterministic_candidates = self._draw_candidates(self.n_action_samples)
+        self.deterministic_candidates = self._draw_deterministic_candidates(self.n_action_samples)
         self._refresh_deterministic_features()
+
+    # --- Constrained action spaces (common.action_constraints) -------------------------------------------------
+
+    def constraint_observations(self, observation: PyTorchObs) -> PyTorchObs | None:
+        """
+        The observations a state-dependent constraint reads, in the env's units: those given to ``predict`` as
+        ``constraint_observation``, else ``observation`` un-normalised with the algorithm's ``VecNormalize`` (an
+        observation that it clipped stays clipped), else ``observation`` itself. ``None`` for a state-independent
+        constraint.
+        """
+        if self.constraint is None or self.constraint.state_independent:
+            return None
+        if self._env_observation is not None:
+            return self._env_observation
+        if self.observation_unnormalizer is not None:
+            return self.observation_unnormalizer(observation)
+        return observation
+
+    def mask_infeasible(
+        self,
+        coefficients: th.Tensor,
+        candidates: th.Tensor,
+        q_values: th.Tensor,
+        observations: PyTorchObs | None,
+        n_samples_name: str = "n_action_samples",
+        generator: th.Generator | None = None,
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        Mask a table of sampled Q-values with the constraint (``action_constraints.mask_rows``): ``-inf`` where
+        infeasible, with extra draws for the states that have no feasible candidate.
+
+        :param coefficients: ``[..., B, F]``
+        :param candidates: ``[K, d]``
+        :param q_values: ``[..., B, K]``
+        :param observations: ``[B, ...]`` in the env's units (``constraint_observations``)
+        :param n_samples_name: the keyword that sets ``K``, for the error message
+        :param generator: the random generator of the extra draws (``None``: torch's global one)
+        :return: Q-values ``[..., B, K']``, candidates ``[K', d]`` and each state's number of feasible ones ``[B]``
+        """
+        assert self.constraint is not None
+        constraint, batch_size, n_samples = self.constraint, q_values.shape[-2], candidates.shape[0]
+
+        def draw() -> tuple[th.Tensor, th.Tensor]:
+            actions = self._draw_candidates(n_samples, generator)
+            return actions, self.basis(actions)
+
+        return mask_rows(
+            constraint.shared(candidates, observations, batch_size),
+            q_values,
+            candidates,
+            draw,
+            lambda features: self.evaluate_shared(coefficients, features),
+            lambda extra: constraint.shared(extra, observations, batch_size),
+            n_samples_name,
+        )
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        constraint_observation: np.ndarray | dict[str, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        SB3's ``predict``. Under a state-dependent action constraint, ``constraint_observation`` is the observation
+        in the env's own units when ``observation`` is not (normalised by ``VecNormalize``); without it, see
+        ``constraint_observations``.
+        """
+        if constraint_observation is None or self.constraint is None:
+            return super().predict(observation, state, episode_start, deterministic)
+        self._env_observation, _ = self.obs_to_tensor(constraint_observation)
+        try:
+            return super().predict(observation, state, episode_start, deterministic)
+        finally:
+            self._env_observation = None
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
@@ -482,7 +602,8 @@ class QFunctionalPolicy(BasePolicy):
         otherwise the best of freshly drawn candidates (Eq. 6), or a Boltzmann draw among them when the
         ``temperature`` is positive (Eq. 7). An ``action_optimizer`` then refines the greedy choice; when
         ``deterministic``, its random draws come from a generator seeded afresh on each call, so an observation
-        always gets the same action.
+        always gets the same action. Under an action constraint, only feasible candidates are chosen from, and a
+        refined action that is infeasible gives way to the best feasible candidate.
 
         :return: actions ``[B, d]`` in ``[-1, 1]``
         """
@@ -492,12 +613,20 @@ class QFunctionalPolicy(BasePolicy):
             candidates, features = self.sample_candidates(self.n_action_samples)
         coefficients = self.q_net(observation).mean(dim=0)  # [B, F]
         q_values = self.evaluate_shared(coefficients, features)  # [B, K]
+        generator = th.Generator(device=coefficients.device).manual_seed(0) if deterministic else None
+        env_observations = self.constraint_observations(observation)
+        if self.masks_candidates:
+            q_values, candidates, _ = self.mask_infeasible(
+                coefficients, candidates, q_values, env_observations, generator=generator
+            )
         if not deterministic and self.temperature.item() > 0:
             return candidates[boltzmann_index(q_values, self.temperature)]
         if self.action_optimizer is None:
             return candidates[greedy_index(q_values)]
-        generator = th.Generator(device=coefficients.device).manual_seed(0) if deterministic else None
         actions, _ = self.action_optimizer.refine(coefficients, self.basis, candidates, q_values, generator)
+        if self.constraint is not None:
+            feasible = self.constraint.paired(actions, env_observations)  # [B]
+            actions = th.where(feasible.unsqueeze(1), actions, candidates[greedy_index(q_values)])
         return actions
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -526,6 +655,7 @@ class QFunctionalPolicy(BasePolicy):
                 target_network=self.target_network,
                 action_optimizer=None if self.action_optimizer is None else self.action_optimizer.name,
                 action_optimizer_kwargs=None if self.action_optimizer is None else self.action_optimizer.kwargs(),
+                action_constraint=self.action_constraint,
             )
         )
         return data

@@ -2,8 +2,9 @@
 Strategies that turn a table of sampled Q-values into actions or state values
 (paper, "Extracting Policies and State-Values from Q-Functionals").
 
-Each takes Q-values ``[batch, n_samples]`` for one shared set of sampled candidates and reduces them.
-They are small on purpose: a new way to act or to bootstrap is a new function here plus one keyword,
+Each takes Q-values ``[batch, n_samples]`` for one shared set of sampled candidates and reduces them. Infeasible
+candidates of a constrained action space (``action_constraints``) come as ``-inf`` and are left out of every
+reduction. They are small on purpose: a new way to act or to bootstrap is a new function here plus one keyword,
 not a new ``train()``.
 """
 
@@ -49,7 +50,8 @@ def max_value(q_values: th.Tensor) -> th.Tensor:
 
 def top_n_mean(q_values: th.Tensor, top_n: int) -> th.Tensor:
     """
-    Eq. 8: the mean of the ``top_n`` largest sampled values (``top_n = 1`` is the max of Eq. 6).
+    Eq. 8: the mean of the ``top_n`` largest sampled values (``top_n = 1`` is the max of Eq. 6). A state with fewer
+    than ``top_n`` finite values (the rest ``-inf``: infeasible) averages the ones it has.
 
     :param q_values: ``[batch, n_samples]``
     :param top_n: how many of the best values to average
@@ -60,7 +62,7 @@ def top_n_mean(q_values: th.Tensor, top_n: int) -> th.Tensor:
     batch_size, n_samples = q_values.shape
     n_columns = n_samples // top_n
     if n_samples % top_n or n_columns < 4 * top_n:
-        return q_values.topk(top_n, dim=1, sorted=False).values.mean(dim=1)
+        return _finite_mean(q_values.topk(top_n, dim=1, sorted=False).values)
     # Two-stage selection, exact: view each row as [top_n, n_columns]. The top_n columns with the largest maxima
     # hold top_n values >= t (their maxima, t the smallest of them) and every value outside them is <= t, so the
     # row's top_n values can be taken from those columns alone. Two top-k's over top_n**2 and n_columns values
@@ -68,10 +70,18 @@ def top_n_mean(q_values: th.Tensor, top_n: int) -> th.Tensor:
     table = q_values.reshape(batch_size, top_n, n_columns)
     best_columns = table.amax(dim=1).topk(top_n, dim=1, sorted=False).indices  # [batch, top_n]
     candidates = table.gather(2, best_columns.unsqueeze(1).expand(batch_size, top_n, top_n))  # [batch, top_n, top_n]
-    return candidates.reshape(batch_size, top_n * top_n).topk(top_n, dim=1, sorted=False).values.mean(dim=1)
+    return _finite_mean(candidates.reshape(batch_size, top_n * top_n).topk(top_n, dim=1, sorted=False).values)
 
 
-def soft_value(q_values: th.Tensor, temperature: float | th.Tensor) -> th.Tensor:
+def _finite_mean(values: th.Tensor) -> th.Tensor:
+    """The mean of each row's values above ``-inf`` (``[batch, n]`` -> ``[batch]``; each row has at least one)."""
+    finite = values > -th.inf
+    return values.where(finite, 0.0).sum(dim=1) / finite.sum(dim=1)
+
+
+def soft_value(
+    q_values: th.Tensor, temperature: float | th.Tensor, n_feasible: th.Tensor | None = None
+) -> th.Tensor:
     """
     Eq. 7, state value under entropy regularisation: ``tau * log(mean_i exp(Q_i / tau))``, computed stably as
     ``tau * (logsumexp(Q / tau) - log k)``. It lies between the mean and the max of the sampled values and
@@ -79,10 +89,12 @@ def soft_value(q_values: th.Tensor, temperature: float | th.Tensor) -> th.Tensor
 
     :param q_values: ``[batch, n_samples]``
     :param temperature: ``tau > 0`` (a float or a scalar tensor)
+    :param n_feasible: ``[batch]``, how many of each state's values are finite (the others ``-inf``, infeasible): the
+        mean is over those (default: all ``n_samples``)
     :return: ``[batch]``
     """
-    n_samples = q_values.shape[1]
-    return temperature * (th.logsumexp(q_values / temperature, dim=1) - math.log(n_samples))
+    log_count = math.log(q_values.shape[1]) if n_feasible is None else n_feasible.to(q_values.dtype).log()
+    return temperature * (th.logsumexp(q_values / temperature, dim=1) - log_count)
 
 
 def boltzmann_index(q_values: th.Tensor, temperature: float | th.Tensor) -> th.Tensor:
@@ -112,6 +124,8 @@ def boltzmann_entropy(q_values: th.Tensor, temperature: float | th.Tensor, actio
     :param action_dim: ``d``
     :return: ``[batch]``
     """
+    # The same estimate holds on a feasible subset (infeasible candidates at -inf, weight 0): the proposal density
+    # there is 2^-d k / k_feasible and the policy's w_i k_feasible / volume = w_i k 2^-d.
     log_weights = th.log_softmax(q_values / temperature, dim=1)
-    discrete_entropy = -(log_weights.exp() * log_weights).sum(dim=1)
+    discrete_entropy = -(log_weights.exp() * log_weights.where(log_weights > -th.inf, 0.0)).sum(dim=1)
     return discrete_entropy - math.log(q_values.shape[1]) + action_dim * math.log(2.0)

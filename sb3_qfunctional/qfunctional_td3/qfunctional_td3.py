@@ -5,6 +5,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from sb3_qfunctional.common.action_constraints import AUTO
 from sb3_qfunctional.common.off_policy import BaseQFunctional
 from sb3_qfunctional.common.policies import QFunctionalPolicy
 from sb3_qfunctional.common.validation import check_positive_int
@@ -50,6 +51,7 @@ class QFunctionalTD3(BaseQFunctional):
         target_network: bool = True,
         action_optimizer: str | None = None,
         action_optimizer_kwargs: dict[str, Any] | None = None,
+        action_constraint: Any = AUTO,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -89,6 +91,7 @@ class QFunctionalTD3(BaseQFunctional):
             target_network=target_network,
             action_optimizer=action_optimizer,
             action_optimizer_kwargs=action_optimizer_kwargs,
+            action_constraint=action_constraint,
             replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,

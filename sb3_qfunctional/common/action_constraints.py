@@ -1,0 +1,264 @@
+"""
+Constrained action spaces, the algorithm's side: act and bootstrap with feasible actions only (the env's side, the
+wrapper that declares a constraint and the reference constraints, is ``sb3_qfunctional.envs.constraints``).
+
+A Q-functional scores many candidates at once, so a constraint is a mask on that table::
+
+    candidates [K, d] in [-1, 1] --to env units--> constraint(actions [K, d], observations [B, ...]) -> mask
+    mask [K] (state-independent) or [B, K]         Q [.., B, K] -> -inf where infeasible
+
+- A **state-independent** constraint (its mask is ``[K]``) is applied once, when the policy is built: the action bank
+  keeps its feasible actions only, and the fixed candidates of ``predict(deterministic=True)`` are drawn from them.
+  Every draw is then feasible and nothing is masked while acting or bootstrapping.
+- A **state-dependent** one (``[B, K]``) masks the Q-table of each draw. A state whose ``K`` candidates are all
+  infeasible gets up to ``MAX_EXTRA_ROUNDS`` more draws of ``K`` (appended to the table, and counted for that state
+  only); if it still has none, a ``ValueError`` names it.
+
+The reductions of ``selection`` leave the ``-inf`` entries out: the max, the top-n mean (over the feasible values
+when a state has fewer than ``top_n``), the soft value (a mean over the feasible candidates) and the Boltzmann draw.
+"""
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.utils import obs_as_tensor
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_qfunctional.envs.constraints import ActionConstraint, check_mask
+
+#: extra draws of ``K`` candidates for a state that has no feasible one, before the error
+MAX_EXTRA_ROUNDS = 10
+#: redraws of the exploration noise for an env whose noisy action is infeasible, before the noiseless action is taken
+MAX_NOISE_REDRAWS = 10
+#: candidates of the probe that tells a state-independent constraint from a state-dependent one
+_PROBE_SIZE = 16
+
+#: ``action_constraint="auto"``: the env's declared constraint (``ActionConstraintWrapper``), if it has one
+AUTO = "auto"
+
+
+def resolve_action_constraint(action_constraint: Any, env: Any) -> ActionConstraint | None:
+    """
+    The constraint an algorithm uses: ``"auto"`` takes the env's ``action_constraint`` attribute (declared by
+    ``ActionConstraintWrapper``, found through ``get_attr`` on a vectorised env) or none; ``None`` uses none, even when
+    the env declares one; a callable is used as given.
+
+    :param action_constraint: ``"auto"``, ``None`` or ``constraint(actions, observations) -> mask``
+    :param env: the algorithm's (vectorised) env, or ``None``
+    """
+    if action_constraint is None:
+        return None
+    if isinstance(action_constraint, str):
+        if action_constraint != AUTO:
+            raise ValueError(
+                f"action_constraint must be 'auto' (the env's own, if it declares one), None (none) or a callable "
+                f"constraint(actions, observations) -> mask, got {action_constraint!r}"
+            )
+        if env is None or not env.has_attr("action_constraint"):
+            return None
+        return env.get_attr("action_constraint", indices=0)[0]
+    if not callable(action_constraint):
+        raise ValueError(
+            f"action_constraint must be 'auto', None or a callable constraint(actions, observations) -> mask, got "
+            f"{action_constraint!r}"
+        )
+    return action_constraint
+
+
+class ConstraintMask:
+    """
+    The policy's view of an action constraint: it takes candidates in the policy's ``[-1, 1]`` space, hands them to
+    the constraint in the env's units, and checks what comes back.
+
+    :param constraint: ``constraint(actions [K, d], observations [B, ...]) -> bool mask [K] or [B, K]``
+    :param action_space: the env's (Box) action space, whose bounds give the env's units
+    :param observation_space: the observation space, to probe whether the constraint reads the state
+    """
+
+    def __init__(self, constraint: ActionConstraint, action_space: spaces.Box, observation_space: spaces.Space):
+        self.constraint = constraint
+        self.low = th.as_tensor(action_space.low.reshape(-1), dtype=th.float32)
+        self.high = th.as_tensor(action_space.high.reshape(-1), dtype=th.float32)
+        probe = th.linspace(-1.0, 1.0, _PROBE_SIZE).unsqueeze(1).expand(_PROBE_SIZE, self.low.shape[0])
+        # a state-independent constraint is still handed an observation, in case it looks at it
+        self._probe_observation = probe_observation(observation_space)
+        mask = self._call(probe, self._probe_observation)
+        check_mask(mask, _PROBE_SIZE, 1)  # a clear error for a wrong type, dtype or shape
+        #: whether the mask is ``[K]`` (the same feasible set in every state)
+        self.state_independent = tuple(mask.shape) == (_PROBE_SIZE,)
+
+    def to_env_units(self, actions: th.Tensor) -> th.Tensor:
+        """Actions in ``[-1, 1]`` -> the env's units (``BasePolicy.unscale_action``, in torch)."""
+        low, high = self.low.to(actions.device), self.high.to(actions.device)
+        return low + (actions + 1.0) * 0.5 * (high - low)
+
+    def _call(self, actions: th.Tensor, observations: Any) -> Any:
+        return self.constraint(self.to_env_units(actions), self._probe_observation if observations is None else observations)
+
+    def shared(self, candidates: th.Tensor, observations: Any, batch_size: int) -> th.Tensor:
+        """
+        The feasibility of candidates shared by a batch of states.
+
+        :param candidates: ``[K, d]`` in ``[-1, 1]``
+        :param observations: the states in the env's units (``[B, ...]``; may be ``None`` for a state-independent
+            constraint)
+        :return: ``[B, K]`` bool (a broadcast view for a state-independent constraint)
+        """
+        return check_mask(self._call(candidates, observations), candidates.shape[0], batch_size).to(candidates.device)
+
+    def paired(self, actions: th.Tensor, observations: Any) -> th.Tensor:
+        """
+        The feasibility of one action per state.
+
+        :param actions: ``[B, d]`` in ``[-1, 1]``
+        :param observations: ``[B, ...]`` in the env's units
+        :return: ``[B]`` bool
+        """
+        batch_size = actions.shape[0]
+        return self.shared(actions, observations, batch_size).diagonal()
+
+    def filter(self, actions: th.Tensor) -> th.Tensor:
+        """Which of ``actions`` ``[K, d]`` are feasible, for a state-independent constraint: ``[K]`` bool."""
+        assert self.state_independent
+        return self.shared(actions, None, 1)[0]
+
+
+class VecNormalizeObservations:
+    """
+    Observation tensors as normalised by ``VecNormalize`` -> the env's units, with its own ``unnormalize_obs`` (on
+    the CPU). An observation that ``VecNormalize`` clipped (beyond ``clip_obs`` standard deviations) stays clipped.
+    """
+
+    def __init__(self, vec_normalize: VecNormalize):
+        self.vec_normalize = vec_normalize
+
+    def __call__(self, observations: Any) -> Any:
+        if isinstance(observations, dict):
+            device = next(iter(observations.values())).device
+            arrays: Any = {key: value.cpu().numpy() for key, value in observations.items()}
+        else:
+            device, arrays = observations.device, observations.cpu().numpy()
+        return obs_as_tensor(self.vec_normalize.unnormalize_obs(arrays), device)
+
+
+def probe_observation(observation_space: spaces.Space) -> Any:
+    """A batch of one observation (a sample of the space), as the constraint receives observations."""
+
+    def as_batch(space: spaces.Space, value: Any) -> th.Tensor:
+        dtype = th.float32 if not is_image_space(space) else th.uint8
+        return th.as_tensor(np.asarray(value)).to(dtype).unsqueeze(0)
+
+    sample = observation_space.sample()
+    if isinstance(observation_space, spaces.Dict):
+        return {key: as_batch(observation_space[key], value) for key, value in sample.items()}
+    return as_batch(observation_space, sample)
+
+
+def no_feasible_action_error(state: int, feasible_fraction: float, n_drawn: int, n_samples_name: str) -> ValueError:
+    """The error for a state none of whose sampled candidates is feasible."""
+    return ValueError(
+        f"No feasible action among the {n_drawn} candidates drawn for state {state} of the batch "
+        f"({1 + MAX_EXTRA_ROUNDS} draws); the feasible fraction over the batch's candidates was {feasible_fraction:.3%}. "
+        f"Raise {n_samples_name} so that every state finds feasible actions, or check that the constraint admits any "
+        "action in this state"
+    )
+
+
+def mask_rows(
+    mask: th.Tensor, q_values: th.Tensor, candidates: th.Tensor, draw: Callable[[], tuple[th.Tensor, th.Tensor]],
+    evaluate: Callable[[th.Tensor], th.Tensor], shared_mask: Callable[[th.Tensor], th.Tensor], n_samples_name: str,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """
+    Mask a table of sampled Q-values with a state-dependent constraint, with extra draws for the states that have no
+    feasible candidate (appended to the table, and feasible for those states only, so that every other state keeps
+    exactly its first draw).
+
+    :param mask: ``[B, K]`` feasibility of the first draw
+    :param q_values: ``[..., B, K]``
+    :param candidates: ``[K, d]``
+    :param draw: a new draw of ``K`` candidates and their features
+    :param evaluate: features ``[K, F]`` -> Q-values ``[..., B, K]``
+    :param shared_mask: candidates ``[K, d]`` -> feasibility ``[B, K]``
+    :param n_samples_name: the keyword that sets ``K``, for the error message
+    :return: the masked Q-values ``[..., B, K']`` (``-inf`` where infeasible), the candidates ``[K', d]`` and the
+        number of feasible candidates of each state ``[B]``
+    """
+    masks, tables, drawn = [mask], [q_values], [candidates]
+    missing = ~mask.any(dim=1)  # [B]
+    for _ in range(MAX_EXTRA_ROUNDS):
+        if not bool(missing.any()):
+            break
+        extra, features = draw()
+        extra_mask = shared_mask(extra) & missing.unsqueeze(1)  # only for the states that still lack one
+        masks.append(extra_mask)
+        tables.append(evaluate(features))
+        drawn.append(extra)
+        missing = missing & ~extra_mask.any(dim=1)
+    full_mask = th.cat(masks, dim=1)  # [B, K']
+    if bool(missing.any()):
+        state = int(missing.nonzero()[0, 0])
+        raise no_feasible_action_error(state, float(mask.float().mean()), full_mask.shape[1], n_samples_name)
+    table = th.cat(tables, dim=-1).masked_fill(~full_mask, -th.inf)
+    return table, th.cat(drawn), full_mask.sum(dim=1)
+
+
+def feasible_uniform_actions(
+    constraint: ConstraintMask, n_envs: int, observations: Any, n_candidates: int, device: th.device
+) -> th.Tensor:
+    """
+    The random warm-up under a constraint: one uniform action of the feasible set per env, by rejection (a random
+    feasible one of ``n_candidates`` uniform draws, with up to ``MAX_EXTRA_ROUNDS`` more draws). Torch's global
+    generator draws them (seeded by SB3's ``set_random_seed``).
+
+    :param observations: the envs' current observations, in the env's units
+    :return: ``[n_envs, d]`` in ``[-1, 1]``
+    """
+    action_dim = constraint.low.shape[0]
+    chosen = th.zeros(n_envs, action_dim, device=device)
+    missing = th.ones(n_envs, dtype=th.bool, device=device)
+    n_drawn = 0
+    for _ in range(1 + MAX_EXTRA_ROUNDS):
+        candidates = th.rand(n_candidates, action_dim, device=device) * 2 - 1  # [K, d]
+        mask = constraint.shared(candidates, observations, n_envs)  # [n_envs, K]
+        n_drawn += n_candidates
+        # a random feasible candidate per env (not the first: envs with the same feasible set would act alike)
+        scores = th.rand(n_envs, n_candidates, device=device).masked_fill(~mask, -1.0)
+        found = mask.any(dim=1) & missing
+        chosen[found] = candidates[scores.argmax(dim=1)][found]
+        missing &= ~found
+        if not bool(missing.any()):
+            return chosen
+    state = int(missing.nonzero()[0, 0])
+    raise no_feasible_action_error(state, float(mask.float().mean()), n_drawn, "n_action_samples")
+
+
+def feasible_noisy_actions(
+    constraint: ConstraintMask, actions: th.Tensor, noise: Callable[[], np.ndarray], observations: Any
+) -> th.Tensor:
+    """
+    Exploration noise under a constraint: ``clip(action + noise, -1, 1)``, with the noise redrawn (up to
+    ``MAX_NOISE_REDRAWS`` times) for the envs whose noisy action is infeasible; those still infeasible then take
+    their noiseless action, which is feasible.
+
+    :param actions: the feasible actions ``[n_envs, d]`` in ``[-1, 1]``
+    :param noise: SB3's ``ActionNoise`` (each call is a new draw, ``[d]`` or ``[n_envs, d]``)
+    :param observations: the envs' current observations, in the env's units
+    :return: ``[n_envs, d]``
+    """
+
+    def noisy() -> th.Tensor:
+        draw = th.as_tensor(np.asarray(noise()), dtype=actions.dtype, device=actions.device)
+        return (actions + draw).clamp(-1.0, 1.0)
+
+    result = noisy()
+    feasible = constraint.paired(result, observations)  # [n_envs]
+    for _ in range(MAX_NOISE_REDRAWS):
+        if bool(feasible.all()):
+            return result
+        result = th.where(feasible.unsqueeze(1), result, noisy())
+        feasible = constraint.paired(result, observations)
+    return th.where(feasible.unsqueeze(1), result, actions)

@@ -1,0 +1,244 @@
+"""Constrained action spaces, the algorithm side: every action sent is feasible, and targets bootstrap from feasible ones."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_qfunctional import QFunctional, QFunctionalTD3
+from sb3_qfunctional.common import action_constraints
+from sb3_qfunctional.common.selection import boltzmann_entropy, soft_value, top_n_mean
+from sb3_qfunctional.envs import ActionConstraintWrapper, HypersphereUnion
+from tests.envs import QuadraticBandit
+
+SMALL = dict(learning_starts=60, batch_size=16, n_action_samples=200, n_bootstrap_samples=200, seed=0)
+
+
+class SpeedLimit:
+    """Pendulum: feasible when |angular velocity * torque| <= 1 (state-dependent: [B, K])."""
+
+    def __call__(self, actions, observations):
+        return observations[:, 2:3].abs() * actions[:, 0].abs().unsqueeze(0) <= 1.0
+
+
+class NonPositive:
+    """Feasible when every action coordinate is <= 0 (state-independent: [K])."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, actions, observations):
+        self.calls += 1
+        return (actions <= 0).all(dim=1)
+
+
+class SignedByObservation:
+    """Feasible when a[0] * obs[0] <= 0: the feasible half of the box flips with the state ([B, K])."""
+
+    def __call__(self, actions, observations):
+        return observations[:, :1] * actions[:, 0].unsqueeze(0) <= 0
+
+
+def pendulum_hyperspheres():
+    return HypersphereUnion.q3c(gym.make("Pendulum-v1").action_space, volume_multiplier=1.0)
+
+
+def raising_env(constraint, n_envs, vec_normalize):
+    """An env that raises on any infeasible action it receives (the wrapper's 'raise' rule)."""
+    env = make_vec_env(lambda: ActionConstraintWrapper(gym.make("Pendulum-v1"), constraint, "raise"), n_envs=n_envs)
+    return VecNormalize(env) if vec_normalize else env
+
+
+ALGORITHMS = {
+    "td3_greedy_noise": (QFunctionalTD3, dict(exploration_noise=0.5)),
+    "td3_gradient_refined": (QFunctionalTD3, dict(exploration_noise=0.5, action_optimizer="gradient")),
+    "soft_boltzmann": (QFunctional, dict(ent_coef=0.1)),
+}
+
+
+@pytest.mark.parametrize("constraint", [SpeedLimit, pendulum_hyperspheres], ids=["state_dependent", "state_independent"])
+@pytest.mark.parametrize("algorithm", list(ALGORITHMS))
+@pytest.mark.parametrize("wrapping", ["two_envs_vec_normalize", "one_env"])
+def test_every_action_sent_to_the_env_is_feasible(constraint, algorithm, wrapping):
+    env = raising_env(constraint(), n_envs=2 if wrapping != "one_env" else 1, vec_normalize=wrapping != "one_env")
+    algorithm_class, kwargs = ALGORITHMS[algorithm]
+    model = algorithm_class("QFPolicy", env, **SMALL, **kwargs)  # the constraint comes from the env ("auto")
+    assert model.action_constraint is env.get_attr("action_constraint")[0]
+    model.learn(200)  # warm-up, then acting with noise or Boltzmann draws: the env raises on any infeasible one
+    evaluate_policy(model, env, n_eval_episodes=1)  # deterministic predict
+    model.predict(env.reset(), deterministic=False)
+    assert sum(env.get_attr("n_violations")) == 0 and sum(env.get_attr("n_steps")) > 200
+
+
+def test_noise_that_leaves_the_set_is_redrawn_then_dropped():
+    constraint = action_constraints.ConstraintMask(NonPositive(), gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (3,)))
+    actions = th.tensor([[-0.5, -0.5], [0.0, 0.0]])
+    always_out = action_constraints.feasible_noisy_actions(constraint, actions, lambda: np.ones(2), None)
+    assert th.equal(always_out, actions)  # every redraw leaves the set: the noiseless actions
+    draws = iter([np.ones(2), np.full(2, -0.25)])  # the first draw leaves the set for the second env only... then not
+    mixed = action_constraints.feasible_noisy_actions(constraint, actions, lambda: next(draws), None)
+    assert th.allclose(mixed, th.tensor([[-0.75, -0.75], [-0.25, -0.25]]))
+
+
+def linear_q_model(constraint, algorithm_class=QFunctionalTD3, **kwargs):
+    """A model on a 1-D bandit whose coefficients make Q increase with the action (max at a = 1)."""
+    env = QuadraticBandit(action_dim=1)
+    model = algorithm_class(
+        "QFPolicy", env, action_constraint=constraint, policy_kwargs=dict(rank=1), **{**SMALL, **kwargs}
+    )
+    basis = model.policy.basis
+    slope = (basis(th.ones(1, 1)) - basis(-th.ones(1, 1)))[0]  # Q(a) = features(a) . slope, increasing in a
+    return model, slope
+
+
+@pytest.mark.parametrize(
+    ("algorithm_class", "kwargs"),
+    [
+        (QFunctionalTD3, {}),  # top-n mean of the min over critics
+        (QFunctional, {}),  # max
+        (QFunctional, dict(ent_coef=0.05)),  # soft value
+        (QFunctionalTD3, dict(action_optimizer="gradient", action_optimizer_kwargs=dict(refine_targets=True))),
+    ],
+    ids=["top_n", "max", "soft", "refined_targets"],
+)
+def test_targets_bootstrap_only_from_feasible_candidates(algorithm_class, kwargs):
+    """Q is large only where actions are infeasible (a > 0): no target may reach it."""
+    model, slope = linear_q_model(NonPositive(), algorithm_class, **kwargs)
+    n_critics = model.policy.n_critics
+    next_coefficients = (100 * slope).expand(n_critics, 8, -1).contiguous()  # [n_critics, 8, F]
+    temperature = model._current_temperature()
+    values = model._next_state_values(next_coefficients, temperature)
+    assert (values <= 1e-4).all(), values  # Q <= 0 on the feasible half, up to the soft value's log-mean
+    unconstrained, _ = linear_q_model(None, algorithm_class, **kwargs)
+    assert (unconstrained._next_state_values(next_coefficients, temperature) > 50).all()  # and it is there to reach
+
+
+def test_targets_mask_each_next_state_with_its_own_feasible_set():
+    model, slope = linear_q_model(SignedByObservation())
+    assert model.policy.masks_candidates
+    coefficients = th.stack([100 * slope, -100 * slope]).expand(2, 2, -1).contiguous()  # rows: Q up in a, Q down in a
+    # row 0: feasible a <= 0 (obs +1), best Q at a = 0; row 1: feasible a >= 0 (obs -1), Q = -100 a: best at 0 too
+    observations = th.tensor([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    counts: list[th.Tensor] = []
+    values = model._next_state_values(coefficients, None, observations, counts)
+    assert (values <= 1e-4).all() and (values > -10).all()
+    assert counts and (counts[0] > 0).all() and (counts[0] < model.n_bootstrap_samples).all()
+
+
+def test_a_state_independent_constraint_filters_the_bank_once_and_acting_never_masks():
+    constraint = NonPositive()
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(action_dim=2), action_constraint=constraint, **SMALL)
+    policy = model.policy
+    assert not policy.masks_candidates and 0.2 < policy.bank_feasible_fraction < 0.3  # a quarter of the box
+    assert (policy.bank.actions <= 0).all() and policy.bank.size == pytest.approx(0.25 * 1e6, rel=0.01)
+    assert (policy.deterministic_candidates <= 0).all()
+    calls = constraint.calls
+    observations = np.full((4, 3), 0.5, dtype=np.float32)
+    for deterministic in (True, False):
+        actions, _ = policy.predict(observations, deterministic=deterministic)
+        assert (actions <= 0).all()
+    candidates, _ = policy.sample_candidates(500)
+    assert (candidates <= 0).all() and constraint.calls == calls  # no mask in the hot path
+    model.learn(100)
+    assert model.logger.name_to_value["train/bank_feasible_fraction"] == policy.bank_feasible_fraction
+
+
+def test_without_a_bank_a_state_independent_constraint_masks_each_draw():
+    model = QFunctionalTD3(
+        "QFPolicy", QuadraticBandit(), action_constraint=NonPositive(), policy_kwargs=dict(use_action_bank=False), **SMALL
+    )
+    assert model.policy.masks_candidates and model.policy.bank_feasible_fraction is None
+    actions, _ = model.predict(np.full((16, 3), 0.5, dtype=np.float32), deterministic=False)
+    assert (actions <= 0).all()
+
+
+@pytest.mark.parametrize("constraint", [pendulum_hyperspheres, SpeedLimit], ids=["state_independent", "state_dependent"])
+def test_save_load_keeps_the_constraint_and_predict_respects_it(tmp_path, constraint):
+    env = gym.make("Pendulum-v1")
+    model = QFunctionalTD3("QFPolicy", env, action_constraint=constraint(), **SMALL)
+    model.learn(80)
+    model.save(tmp_path / "model")
+    loaded = QFunctionalTD3.load(tmp_path / "model")  # no env
+    assert type(loaded.action_constraint) is type(model.action_constraint)
+    assert th.equal(loaded.policy.deterministic_candidates, model.policy.deterministic_candidates)
+    observations = np.stack([env.observation_space.sample() for _ in range(64)])
+    for deterministic in (True, False):
+        actions, _ = loaded.predict(observations, deterministic=deterministic)
+        mask = loaded.action_constraint(th.as_tensor(actions), th.as_tensor(observations))
+        feasible = mask if mask.ndim == 1 else mask.diagonal()
+        assert feasible.all()
+    policy_file = tmp_path / "policy.pth"
+    model.policy.save(policy_file)
+    assert type(type(model.policy).load(policy_file).action_constraint) is type(model.action_constraint)
+
+
+def test_the_constraint_comes_from_the_env_unless_set_or_turned_off():
+    wrapped = ActionConstraintWrapper(gym.make("Pendulum-v1"), SpeedLimit())
+    assert isinstance(QFunctionalTD3("QFPolicy", wrapped, **SMALL).action_constraint, SpeedLimit)
+    ignoring = QFunctionalTD3("QFPolicy", wrapped, action_constraint=None, **SMALL)
+    assert ignoring.action_constraint is None and ignoring.policy.constraint is None
+    own = pendulum_hyperspheres()
+    assert QFunctional("QFPolicy", wrapped, action_constraint=own, **SMALL).action_constraint is own
+    assert QFunctionalTD3("QFPolicy", "Pendulum-v1", **SMALL).action_constraint is None  # nothing declared
+
+
+@pytest.mark.parametrize(
+    ("constraint", "message"),
+    [
+        (lambda actions, observations: (actions[:, 0] > 0).numpy(), r"torch bool tensor of shape \[K\] = \[16\]"),
+        (lambda actions, observations: (actions[:, 0] > 0).float(), "must return a bool tensor"),
+        (lambda actions, observations: actions > 0, r"\[B, K\] = \[1, 16\].*got \[16, 1\]"),
+    ],
+    ids=["not_a_tensor", "wrong_dtype", "wrong_shape"],
+)
+def test_a_constraint_with_a_wrong_output_is_a_clear_error(constraint, message):
+    with pytest.raises(ValueError, match=message):
+        QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint=constraint, **SMALL)
+
+
+def test_empty_feasible_sets_are_clear_errors():
+    def nothing(actions, observations):
+        return th.zeros(actions.shape[0], dtype=th.bool)
+
+    with pytest.raises(ValueError, match="admits none of the action bank's"):
+        QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint=nothing, **SMALL)
+
+    def nothing_here(actions, observations):  # state-dependent, and empty in every state
+        return th.zeros(observations.shape[0], actions.shape[0], dtype=th.bool)
+
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint=nothing_here, **SMALL)
+    expected = r"No feasible action among the 2200 candidates drawn for state 0.*0\.000%.*Raise n_action_samples"
+    with pytest.raises(ValueError, match=expected):
+        model.predict(np.zeros((2, 3), dtype=np.float32))
+    with pytest.raises(ValueError, match=r"No feasible action.*n_action_samples"):
+        model.learn(10)  # the warm-up's rejection sampling
+    with pytest.raises(ValueError, match=r"'auto'.*None.*callable"):
+        QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint="env", **SMALL)
+    with pytest.raises(ValueError, match="action_constraint is set by the algorithm"):
+        QFunctionalTD3("QFPolicy", "Pendulum-v1", policy_kwargs=dict(action_constraint=nothing), **SMALL)
+
+
+def test_extra_draws_find_a_rare_feasible_action():
+    class Rare:  # about 1 in 1000 actions: a 200-candidate draw often has none
+        def __call__(self, actions, observations):
+            return (actions[:, 0] > 1.996).unsqueeze(0).expand(observations.shape[0], -1)
+
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint=Rare(), **SMALL)
+    actions, _ = model.predict(np.zeros((32, 3), dtype=np.float32), deterministic=False)
+    assert (actions[:, 0] > 1.996).all()
+
+
+def test_the_reductions_leave_infeasible_values_out():
+    q_values = th.tensor([[1.0, 5.0, -th.inf, 3.0], [-th.inf, -th.inf, 2.0, -th.inf]])
+    assert th.allclose(top_n_mean(q_values, 2), th.tensor([4.0, 2.0]))  # the second state has one feasible value
+    n_feasible = th.tensor([3, 1])
+    expected = th.tensor([0.5 * math.log((math.exp(2) + math.exp(10) + math.exp(6)) / 3), 2.0])
+    assert th.allclose(soft_value(q_values, 0.5, n_feasible), expected)
+    entropy = boltzmann_entropy(q_values, 1.0, action_dim=1)
+    assert th.isfinite(entropy).all()
+    assert entropy[1].item() == pytest.approx(-math.log(4) + math.log(2))  # one candidate of the k = 4 drawn
