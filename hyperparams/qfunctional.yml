@@ -89,7 +89,7 @@ BipedalWalker-v3:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh)"
 
-Hopper-v5:
+Hopper-v5: &hopper
   n_timesteps: 1000000
   policy: 'QFPolicy'
   learning_rate: !!float 1e-4
@@ -109,7 +109,7 @@ Hopper-v5:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh)"
 
-Walker2d-v5:
+Walker2d-v5: &walker2d
   n_timesteps: 1000000
   policy: 'QFPolicy'
   learning_rate: !!float 1e-4
@@ -169,7 +169,7 @@ Humanoid-v5:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh)"
 
-HalfCheetah-v5:
+HalfCheetah-v5: &halfcheetah
   n_timesteps: 1000000
   policy: 'QFPolicy'
   learning_rate: !!float 1e-4
@@ -189,3 +189,16 @@ HalfCheetah-v5:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh)"
 
+# The constrained tasks (sb3_qfunctional.envs.restricted): the settings of the unconstrained task they wrap.
+
+HopperRestricted-v5:
+  <<: *hopper
+
+HalfCheetahRestricted-v5:
+  <<: *halfcheetah
+
+Walker2dRestricted-v5:
+  <<: *walker2d
+
+HalfCheetahPowerLimit-v5:
+  <<: *halfcheetah

@@ -93,7 +93,7 @@ BipedalWalker-v3:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
-Hopper-v5:
+Hopper-v5: &hopper
   n_timesteps: 1000000
   policy: 'QFPolicy'
   learning_rate: !!float 1e-4
@@ -114,7 +114,7 @@ Hopper-v5:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
-Walker2d-v5:
+Walker2d-v5: &walker2d
   n_timesteps: 1000000
   policy: 'QFPolicy'
   learning_rate: !!float 1e-4
@@ -177,7 +177,7 @@ Humanoid-v5:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
-HalfCheetah-v5:
+HalfCheetah-v5: &halfcheetah
   n_timesteps: 1000000
   policy: 'QFPolicy'
   learning_rate: !!float 1e-4
@@ -198,3 +198,16 @@ HalfCheetah-v5:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
+# The constrained tasks (sb3_qfunctional.envs.restricted): the settings of the unconstrained task they wrap.
+
+HopperRestricted-v5:
+  <<: *hopper
+
+HalfCheetahRestricted-v5:
+  <<: *halfcheetah
+
+Walker2dRestricted-v5:
+  <<: *walker2d
+
+HalfCheetahPowerLimit-v5:
+  <<: *halfcheetah

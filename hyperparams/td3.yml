@@ -57,3 +57,17 @@ Walker2d-v5:
 Humanoid-v5:
   <<: *mujoco-defaults
   n_timesteps: !!float 2e6
+
+# The constrained tasks (sb3_qfunctional.envs.restricted): the settings of the unconstrained task they wrap.
+
+HopperRestricted-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahRestricted-v5:
+  <<: *mujoco-defaults
+
+Walker2dRestricted-v5:
+  <<: *mujoco-defaults
+
+HalfCheetahPowerLimit-v5:
+  <<: *mujoco-defaults

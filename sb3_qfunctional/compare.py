@@ -112,6 +112,7 @@ class Run:
     archive: Path | None = None  # where the finished run's record and evaluations are archived (None: not archived)
     archived: bool = False  # reused from the archive rather than from its log folder
     machine: str = ""  # the machine that trained it, where recorded
+    monitor: dict[str, float] = field(default_factory=dict)  # training-episode totals (``monitor_totals``)
 
     @property
     def finished(self) -> bool:
@@ -182,6 +183,7 @@ class Run:
         if record.get("returncode") == 0:
             self.wall_seconds, self.cpu_seconds = record["wall_seconds"], record["cpu_seconds"]
             self.returncode, self.reused, self.machine = 0, True, record.get("machine", "")
+            self.monitor = record.get("monitor", {})
             if self.archive is not None and not _read_record(self.archive):
                 self.save_to_archive(record)  # finished before archiving existed, or archived elsewhere
         else:
@@ -198,6 +200,7 @@ class Run:
             return False
         self.wall_seconds, self.cpu_seconds = _seconds(record["wall_seconds"]), _seconds(record["cpu_seconds"])
         self.returncode, self.reused, self.archived, self.machine = 0, True, True, record.get("machine", "")
+        self.monitor = record.get("monitor", {})
         return True
 
     def save_to_archive(self, record: dict[str, Any]) -> None:
@@ -225,6 +228,30 @@ def _read_record(folder: Path) -> dict[str, Any]:
         return dict(json.loads((folder / "run.json").read_text()))
     except (OSError, ValueError):
         return {}
+
+
+def monitor_totals(folder: Path) -> dict[str, float]:
+    """
+    Totals over the training episodes in the ``*.monitor.csv`` files under ``folder`` (SB3's ``Monitor``): the number
+    of episodes, of steps (``l``) and the sum of every other numeric column but the return and the time (the
+    ``info_keywords``, e.g. ``episode_violations``). An unfinished last episode is not in them.
+    """
+    import csv
+
+    totals: dict[str, float] = {"episodes": 0.0, "steps": 0.0}
+    for path in sorted(folder.glob("**/*.monitor.csv")):
+        with open(path) as handle:
+            handle.readline()  # the JSON header
+            for row in csv.DictReader(handle):
+                totals["episodes"] += 1
+                totals["steps"] += float(row["l"])
+                for key, value in row.items():
+                    if key not in ("r", "l", "t"):
+                        try:
+                            totals[key] = totals.get(key, 0.0) + float(value)
+                        except (TypeError, ValueError):
+                            pass  # not a number (e.g. a bool logged as text)
+    return totals
 
 
 def _seconds(value: float | None) -> float:
@@ -384,11 +411,14 @@ def _train(run: Run, resume: bool = True) -> Run:
         for snapshot in run.folder.glob("*/*/rl_model_*_steps.zip"):
             snapshot.unlink()
     run.machine = machine_description()
+    if run.returncode == 0:
+        run.monitor = monitor_totals(run.folder)
     record = {
         "command": run.command,
         "settings": run.settings,
         "libraries": library_versions(),  # recorded, not compared: an upgrade does not invalidate finished runs
         "machine": run.machine,
+        "monitor": run.monitor,
         "returncode": run.returncode,
         "wall_seconds": run.wall_seconds,
         "cpu_seconds": run.cpu_seconds,

@@ -34,7 +34,10 @@ def test_the_wrappers_rules_for_an_infeasible_action_and_its_violation_count(rul
         assert not info["action_feasible"]
         # "zero": the env got a zero action (reward -(0-0.5)^2 * 2); "none": the commanded one (-(1)^2 - 0)
         assert reward == pytest.approx(-0.5 if rule == "zero" else -1.0)
-    assert env.n_violations == 1
+        assert info["episode_violations"] == 1
+        env.reset()
+        assert env.step(infeasible)[-1]["episode_violations"] == 1  # counted per episode
+    assert env.n_violations == (1 if rule == "raise" else 2)
 
 
 def test_zero_torque_on_mujoco_still_charges_the_control_cost_of_the_commanded_action():

@@ -353,3 +353,16 @@ def test_mujoco_100k_normalises_each_task_by_random_and_td3():
     np.testing.assert_allclose(scores["qfunctional_td3"][:, 1], [0.5, 0.75, 1.0, 1.5])  # from random = -10
     lines = mujoco_100k.aggregate_lines(finals, {"A": 0.0, "B": -10.0, "C": 0.0}, reps=200)
     assert any(line.startswith("| qfunctional_td3 > td3 |") for line in lines)
+
+
+def test_constrained_smoke_reports_the_infeasible_actions_each_algorithm_sent(tmp_path):
+    from benchmarks import constrained
+
+    arguments = ["--smoke", "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path)]
+    text = constrained.main(arguments).read_text()
+    rows = read_csv(tmp_path / "constrained_400.csv")
+    assert list(rows[0]) == constrained.CSV_COLUMNS.split(",")
+    fractions = {row["variant"]: float(row["infeasible_fraction"]) for row in rows}
+    assert fractions["constrained"] == 0.0  # every action the constrained Q-functional sent was feasible
+    assert fractions["zoo"] > 0.1  # TD3's random warm-up alone leaves the hyperspheres most of the time
+    assert "| qfunctional_td3_constrained | 0.0000 | 0.0000 |" in text and "not decided, runs missing" in text

@@ -67,7 +67,8 @@ class ActionConstraintWrapper(gym.Wrapper):
         zero lies outside the bounds), and where the env has a
         ``control_cost(action)`` method (the MuJoCo tasks) the control cost is still charged on the commanded action;
         ``"raise"``: a ``ValueError``; ``"none"``: the action goes through unchanged. Every rule counts the
-        violation in ``n_violations`` and reports ``info["action_feasible"]``.
+        violation in ``n_violations`` and reports ``info["action_feasible"]`` and ``info["episode_violations"]``
+        (the violations so far in the episode: ``Monitor(info_keywords=("episode_violations",))`` logs each episode's).
     """
 
     def __init__(self, env: gym.Env, constraint: ActionConstraint, on_violation: str = "zero"):
@@ -82,11 +83,13 @@ class ActionConstraintWrapper(gym.Wrapper):
         self.on_violation = on_violation
         self.n_violations = 0
         self.n_steps = 0
+        self.episode_violations = 0
         self._observation: Any = None
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(**kwargs)
         self._observation = observation
+        self.episode_violations = 0
         return observation, info
 
     def is_feasible(self, action: np.ndarray) -> bool:
@@ -104,6 +107,7 @@ class ActionConstraintWrapper(gym.Wrapper):
         sent = action
         if not feasible:
             self.n_violations += 1
+            self.episode_violations += 1
             if self.on_violation == "raise":
                 raise ValueError(
                     f"Infeasible action {action.tolist()} at step {self.n_steps} of this env (on_violation='raise')"
@@ -120,6 +124,7 @@ class ActionConstraintWrapper(gym.Wrapper):
                 info["reward_ctrl"] = float(info["reward_ctrl"]) - extra_cost
         self._observation = observation
         info["action_feasible"] = feasible
+        info["episode_violations"] = self.episode_violations
         return observation, reward, terminated, truncated, info
 
     def _extra_control_cost(self, commanded: np.ndarray, sent: np.ndarray) -> float:
