@@ -364,5 +364,5 @@ def test_constrained_smoke_reports_the_infeasible_actions_each_algorithm_sent(tm
     assert list(rows[0]) == constrained.CSV_COLUMNS.split(",")
     fractions = {row["variant"]: float(row["infeasible_fraction"]) for row in rows}
     assert fractions["constrained"] == 0.0  # every action the constrained Q-functional sent was feasible
-    assert fractions["zoo"] > 0.1  # TD3's random warm-up alone leaves the hyperspheres most of the time
+    assert fractions["zoo"] > 0.1  # TD3 ignores the constraint: its warm-up and its own actions leave the spheres
     assert "| qfunctional_td3_constrained | 0.0000 | 0.0000 |" in text and "not decided, runs missing" in text
