@@ -85,14 +85,19 @@ def test_hyperparameter_files_sit_in_the_top_level_folder_and_ship_in_the_packag
 
 @pytest.mark.parametrize("algo", BASELINES)
 def test_default_baselines_are_rl_zoos_own_tuned_entries(algo):
-    """The baselines' defaults are the zoo's YAML entries, the MuJoCo ones moved from the -v4 to the -v5 ids."""
+    """
+    The baselines' defaults are the zoo's YAML entries, the MuJoCo ones moved from the -v4 to the -v5 ids; a
+    constrained task has the entry of the task it wraps.
+    """
     import rl_zoo3
+
+    from sb3_qfunctional.envs.restricted import CONSTRAINED_TASKS
 
     zoo = yaml.safe_load((Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml").read_text())
     ours = yaml.safe_load(hyperparams_file(algo).read_text())
     assert {"Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5"} <= set(ours)
     for env_id, settings in ours.items():
-        assert settings == zoo[env_id.replace("-v5", "-v4")], env_id
+        assert settings == zoo[CONSTRAINED_TASKS.get(env_id, env_id).replace("-v5", "-v4")], env_id
 
 
 def setup_zoo_model(algo: str, env_id: str, config: Path, folder: Path):  # type: ignore[no-untyped-def]
@@ -322,3 +327,14 @@ def test_two_workers_share_one_study_on_a_real_postgresql_server(tmp_path):
         study = optuna.load_study(study_name="shared", storage=url)
         assert len(study.trials) == 4 and len(completed_trials(study)) == 4  # 2 trials from each worker, all complete
         assert {trial.number for trial in study.trials} == {0, 1, 2, 3}
+
+
+@pytest.mark.parametrize("algo", ["qfunctional", "qfunctional_td3", "td3", "sac", "ddpg", "crossq"])
+def test_the_constrained_tasks_take_the_settings_of_the_task_they_wrap(algo):
+    from sb3_qfunctional.envs.restricted import CONSTRAINED_TASKS
+
+    settings = yaml.safe_load(hyperparams_file(algo).read_text())
+    for task, base_id in CONSTRAINED_TASKS.items():
+        if base_id in settings:  # (no file has InvertedPendulum-v5)
+            assert settings[task] == settings[base_id], task
+    assert "HopperRestricted-v5" in settings and "HalfCheetahPowerLimit-v5" in settings

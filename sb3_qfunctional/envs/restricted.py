@@ -34,6 +34,11 @@ RESTRICTED_TASKS: dict[str, tuple[str, float]] = {
 }
 #: the power limit of ``HalfCheetahPowerLimit-v5``
 MAX_POWER = 20.0
+#: every constrained task -> the v5 env it wraps (whose YAML settings it takes)
+CONSTRAINED_TASKS: dict[str, str] = {
+    **{task: base_id for task, (base_id, _) in RESTRICTED_TASKS.items()},
+    "HalfCheetahPowerLimit-v5": "HalfCheetah-v5",
+}
 
 
 def make_restricted(base_id: str, volume_multiplier: float, on_violation: str = "zero", **kwargs: Any) -> gym.Env:
