@@ -29,10 +29,10 @@ steps it resumed at. A run that failed with an error is trained again from the s
 
 Finished runs are also archived, so that a study outlives the machine it ran on: each one copies its record and its
 ``evaluations.npz`` (a few kB, no model) to ``--archive-folder`` (default ``<output-dir>/runs``, committed with the
-results) as ``<env>_<steps>/<run folder>/``. A later call, on any machine, reuses an archived run whose command (less
-the paths) and settings are the same, when its log folder holds no finished run; the report names the machines that
-trained the reused runs. An archived run has no model: the tools that load trained models (``policy_quality``,
-``sampling_sweep``) need its log folder.
+results) as ``<env>_<steps>/<run folder>-<hash of its command and settings>/``. A later call, on any machine, reuses
+an archived run whose command (less the paths) and settings are the same, when its log folder holds no finished run;
+the report names the machines that trained the reused runs. An archived run has no model: the tools that load trained
+models (``policy_quality``, ``sampling_sweep``) need its log folder.
 """
 
 import argparse
@@ -196,22 +196,36 @@ class Run:
         if record.get("returncode") != 0:
             return False
         if record.get("command") != portable(self.command) or record.get("settings") != self.settings:
-            print(f"{self.archive}: an archived run of other settings; not reused", file=sys.stderr)
-            return False
+            raise ValueError(f"{self.archive} holds the record of another command or settings than its name says")
         self.wall_seconds, self.cpu_seconds = _seconds(record["wall_seconds"]), _seconds(record["cpu_seconds"])
         self.returncode, self.reused, self.archived, self.machine = 0, True, True, record.get("machine", "")
         self.monitor = record.get("monitor", {})
         return True
 
+    def archive_digest(self) -> str:
+        """The hash (16 hex digits) of the run's portable command and settings that names its archive folder."""
+        identity = json.dumps({"command": portable(self.command), "settings": self.settings}, sort_keys=True)
+        return hashlib.sha256(identity.encode()).hexdigest()[:16]
+
     def save_to_archive(self, record: dict[str, Any]) -> None:
-        """Copy a finished run's record (its command made portable) and ``evaluations.npz`` to the archive."""
+        """
+        Copy a finished run's record (its command made portable) and ``evaluations.npz`` to the archive: written in a
+        temporary folder, then renamed, so that an archive folder is complete or absent.
+        """
         if self.archive is None:
             return
         env_id = self.command[self.command.index("--env") + 1]
-        self.archive.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(self._zoo_folder(env_id) / "evaluations.npz", self.archive / "evaluations.npz")
+        self.archive.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{self.archive.name}.", dir=self.archive.parent))
+        shutil.copyfile(self._zoo_folder(env_id) / "evaluations.npz", staging / "evaluations.npz")
         record = {**record, "command": portable(self.command)}
-        (self.archive / "run.json").write_text(json.dumps(record, indent=1) + "\n")
+        (staging / "run.json").write_text(json.dumps(record, indent=1) + "\n")
+        if self.archive.exists():  # the same command and settings trained again (--rerun): the new run replaces it
+            replaced = self.archive.with_name(f".{self.archive.name}.replaced")
+            shutil.rmtree(replaced, ignore_errors=True)
+            self.archive.rename(replaced)
+            shutil.rmtree(replaced)
+        staging.rename(self.archive)
 
     @property
     def settings(self) -> dict[str, str]:
@@ -462,7 +476,7 @@ def run_all(
     :param save_freq: steps between the checkpoints that a killed run resumes from (0: none; a killed run is then
         trained again from the start)
     :param archive_folder: where finished runs are archived and looked up (``<archive_folder>/<env>_<steps>/<run
-        folder>``; None: no archive)
+        folder>-<Run.archive_digest>``; None: no archive)
     """
     labels = [variant.label for variant in variants]
     if len(set(labels)) != len(labels):
@@ -472,9 +486,10 @@ def run_all(
     for seed in range(first_seed, first_seed + seeds):
         for variant in variants:
             name = f"{variant.folder or variant.label}_seed{seed}"
-            archive = Path(archive_folder) / root.name / name if archive_folder is not None else None
-            run = Run(variant, seed, root / name, archive=archive)
+            run = Run(variant, seed, root / name)
             run.command = train_command(env_id, variant, seed, steps, eval_freq, eval_episodes, run.folder, save_freq)
+            if archive_folder is not None:  # one folder per command and settings: two studies never share one
+                run.archive = Path(archive_folder) / root.name / f"{name}-{run.archive_digest()}"
             if not rerun:
                 run.load_record()
             runs.append(run)

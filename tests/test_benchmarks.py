@@ -219,7 +219,7 @@ def test_finished_runs_are_archived_and_reused_from_the_archive_on_another_machi
     arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, archive_folder=archive)
     variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))
     first = run_all(variants=[variant], log_folder=tmp_path / "logs", **arguments)[0]
-    assert first.finished and first.archive == archive / "Pendulum-v1_200" / "td3_seed0"
+    assert first.finished and first.archive == archive / "Pendulum-v1_200" / f"td3_seed0-{first.archive_digest()}"
     record = json.loads((first.archive / "run.json").read_text())
     assert record["command"] == portable(first.command) and record["returncode"] == 0
     assert str(tmp_path) not in json.dumps(record["command"]) and "<run folder>" in record["command"]
@@ -235,9 +235,19 @@ def test_finished_runs_are_archived_and_reused_from_the_archive_on_another_machi
     (first.archive / "run.json").write_text(json.dumps(record))
     reused = run_all(variants=[variant], log_folder=tmp_path / "x", train=False, **arguments)
     assert "1 of them trained on another machine" in run_counts(reused)
-    # other settings are not taken from the archive: that run is trained (and then replaces the archived one)
+    # other settings are not taken from the archive: that run has its own archive folder, and is trained
     changed = Variant("td3", "td3", ("learning_starts:100", "batch_size:16"))
-    assert run_all(variants=[changed], log_folder=tmp_path / "x", train=False, **arguments)[0].returncode is None
+    other = run_all(variants=[changed], log_folder=tmp_path / "x", train=False, **arguments)[0]
+    assert other.returncode is None and other.archive != first.archive
+    tampered = {**record, "command": [*record["command"], "--extra"]}  # a record that does not match its folder
+    (first.archive / "run.json").write_text(json.dumps(tampered))
+    with pytest.raises(ValueError, match="holds the record of another command"):
+        run_all(variants=[variant], log_folder=tmp_path / "z", train=False, **arguments)
+    (first.archive / "run.json").write_text(json.dumps(record))
+    # trained again (--rerun): the new run replaces the archived one, in one rename
+    rerun = run_all(variants=[variant], log_folder=tmp_path / "logs", rerun=True, **arguments)[0]
+    assert json.loads((rerun.archive / "run.json").read_text())["cpu_seconds"] == rerun.cpu_seconds
+    assert sorted(path.name for path in rerun.archive.parent.iterdir()) == sorted({first.archive.name})
     # a run that finished before the archive existed is archived when a later call reads its record
     shutil.rmtree(first.archive)
     again = run_all(variants=[variant], log_folder=tmp_path / "logs", **arguments)[0]

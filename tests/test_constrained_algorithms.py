@@ -205,7 +205,7 @@ def test_empty_feasible_sets_are_clear_errors():
     def nothing(actions, observations):
         return th.zeros(actions.shape[0], dtype=th.bool)
 
-    with pytest.raises(ValueError, match="admits none of the action bank's"):
+    with pytest.raises(ValueError, match="admits none of 1000000 uniform actions"):
         QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint=nothing, **SMALL)
 
     def nothing_here(actions, observations):  # state-dependent, and empty in every state
@@ -242,3 +242,78 @@ def test_the_reductions_leave_infeasible_values_out():
     entropy = boltzmann_entropy(q_values, 1.0, action_dim=1)
     assert th.isfinite(entropy).all()
     assert entropy[1].item() == pytest.approx(-math.log(4) + math.log(2))  # one candidate of the k = 4 drawn
+
+
+def test_loading_with_a_new_state_independent_constraint_redraws_infeasible_deterministic_candidates(tmp_path):
+    QFunctionalTD3("QFPolicy", QuadraticBandit(), **SMALL).save(tmp_path / "free")
+    loaded = QFunctionalTD3.load(tmp_path / "free", action_constraint=NonPositive())
+    assert (loaded.policy.deterministic_candidates <= 0).all() and (loaded.policy.bank.actions <= 0).all()
+    actions, _ = loaded.predict(np.full((64, 3), 0.5, dtype=np.float32), deterministic=True)
+    assert (actions <= 0).all()
+
+
+def test_a_terminal_next_state_without_feasible_actions_is_no_error():
+    class NoneWhenFirstObservationIsOne:
+        def __call__(self, actions, observations):
+            return (observations[:, :1] < 1).expand(-1, actions.shape[0])
+
+    model, slope = linear_q_model(NoneWhenFirstObservationIsOne())
+    coefficients = slope.expand(2, 2, -1).contiguous()
+    observations = th.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])  # the second admits no action
+    values = model._next_state_values(coefficients, None, observations, terminal=th.tensor([False, True]))
+    assert th.isfinite(values).all()  # its value is multiplied by 0 in the target anyway
+    with pytest.raises(ValueError, match=r"state 1 of the batch \(observation \[1\.0, 0\.0, 0\.0\]\)"):
+        model._next_state_values(coefficients, None, observations, terminal=th.tensor([False, False]))
+
+
+def test_the_entropy_counts_each_states_own_draws():
+    class EmptyForSecondState:  # state 1 (obs[0] > 0) admits only a[0] > 0.99: it needs extra draws
+        def __call__(self, actions, observations):
+            rare = (actions[:, 0] > 0.99).unsqueeze(0)
+            return th.where(observations[:, :1] > 0, rare, th.ones_like(rare))
+
+    model = QFunctional("QFPolicy", QuadraticBandit(action_dim=1), action_constraint=EmptyForSecondState(),
+                        ent_coef=1.0, **{**SMALL, "n_action_samples": 50})  # fmt: skip
+    coefficients = th.zeros(1, 2, model.policy.basis.n_features)  # constant Q: the Boltzmann policy is uniform
+    observations = th.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    th.manual_seed(0)
+    entropy = model._policy_entropy(coefficients, th.tensor(1.0), observations)
+    assert entropy[0].item() == pytest.approx(math.log(2), abs=1e-5)  # uniform on [-1, 1], extra draws or not
+
+
+def test_the_automatic_target_entropy_accounts_for_a_state_independent_feasible_set_without_a_bank():
+    kwargs = dict(ent_coef="auto", **SMALL)
+    free = QFunctional("QFPolicy", QuadraticBandit(action_dim=2), **kwargs)
+    for policy_kwargs in (dict(use_action_bank=False), {}):
+        model = QFunctional("QFPolicy", QuadraticBandit(action_dim=2), action_constraint=NonPositive(),
+                            policy_kwargs=policy_kwargs, **kwargs)  # fmt: skip
+        assert model.policy.feasible_fraction == pytest.approx(0.25, abs=0.01)
+        assert model.target_entropy == pytest.approx(free.target_entropy + math.log(model.policy.feasible_fraction))
+
+
+def test_a_restricted_bank_smaller_than_a_draw_warns_and_an_empty_set_without_a_bank_is_an_error():
+    class Tiny:
+        def __call__(self, actions, observations):
+            return (actions > 0.98).all(dim=1)
+
+    with pytest.warns(UserWarning, match="draws repeat actions"):
+        QFunctionalTD3("QFPolicy", QuadraticBandit(), action_constraint=Tiny(), policy_kwargs=dict(bank_size=100_000),
+                       **SMALL)  # fmt: skip
+    with pytest.raises(ValueError, match="admits none of 65536 uniform actions"):
+        QFunctionalTD3("QFPolicy", QuadraticBandit(), policy_kwargs=dict(use_action_bank=False),
+                       action_constraint=lambda actions, observations: th.zeros(len(actions), dtype=th.bool), **SMALL)
+
+
+def test_normalised_observations_that_the_constraint_cannot_unnormalise_warn(tmp_path):
+    env = raising_env(SpeedLimit(), n_envs=1, vec_normalize=True)
+    env.clip_obs = 0.5  # most observations are clipped
+    model = QFunctionalTD3("QFPolicy", env, **SMALL)
+    with pytest.warns(UserWarning, match="clipped by VecNormalize"):
+        model.predict(env.normalize_obs(np.array([[1.0, 0.0, 8.0]], dtype=np.float32)))
+    model.save(tmp_path / "model")
+    loaded = QFunctionalTD3.load(tmp_path / "model")  # without its VecNormalize env
+    observation = np.array([[1.0, 0.0, 8.0]], dtype=np.float32)
+    with pytest.warns(UserWarning, match="trained under VecNormalize"):
+        loaded.predict(observation)
+    actions, _ = loaded.predict(np.zeros((1, 3), dtype=np.float32), constraint_observation=observation)
+    assert abs(actions[0, 0] * 8.0) <= 1.0  # the raw observation decided

@@ -18,8 +18,9 @@ The reductions of ``selection`` leave the ``-inf`` entries out: the max, the top
 when a state has fewer than ``top_n``), the soft value (a mean over the feasible candidates) and the Boltzmann draw.
 """
 
+import warnings
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
@@ -97,7 +98,9 @@ class ConstraintMask:
         return low + (actions + 1.0) * 0.5 * (high - low)
 
     def _call(self, actions: th.Tensor, observations: Any) -> Any:
-        return self.constraint(self.to_env_units(actions), self._probe_observation if observations is None else observations)
+        if observations is None:  # a state-independent constraint: any observation, on the actions' device
+            observations = obs_as_tensor_on(self._probe_observation, actions.device)
+        return self.constraint(self.to_env_units(actions), observations)
 
     def shared(self, candidates: th.Tensor, observations: Any, batch_size: int) -> th.Tensor:
         """
@@ -126,6 +129,10 @@ class ConstraintMask:
         assert self.state_independent
         return self.shared(actions, None, 1)[0]
 
+    def feasible_fraction(self, device: th.device, n_actions: int = 65_536) -> float:
+        """The feasible fraction of the box, for a state-independent constraint, from ``n_actions`` uniform actions."""
+        return float(self.filter(th.rand(n_actions, self.low.shape[0], device=device) * 2 - 1).float().mean())
+
 
 class VecNormalizeObservations:
     """
@@ -135,6 +142,7 @@ class VecNormalizeObservations:
 
     def __init__(self, vec_normalize: VecNormalize):
         self.vec_normalize = vec_normalize
+        self.warned = False
 
     def __call__(self, observations: Any) -> Any:
         if isinstance(observations, dict):
@@ -142,7 +150,25 @@ class VecNormalizeObservations:
             arrays: Any = {key: value.cpu().numpy() for key, value in observations.items()}
         else:
             device, arrays = observations.device, observations.cpu().numpy()
+        values = arrays.values() if isinstance(arrays, dict) else [arrays]
+        clip = self.vec_normalize.clip_obs
+        if not self.warned and self.vec_normalize.norm_obs and any(np.any(np.abs(v) >= clip) for v in values):
+            self.warned = True
+            warnings.warn(
+                f"An observation clipped by VecNormalize (at clip_obs={clip} standard deviations) reaches the action "
+                "constraint clipped, not in the env's units: its mask may admit actions that the env finds infeasible. "
+                "Raise VecNormalize's clip_obs, or pass the raw observations to predict(..., constraint_observation=)",
+                UserWarning,
+                stacklevel=2,
+            )
         return obs_as_tensor(self.vec_normalize.unnormalize_obs(arrays), device)
+
+
+def obs_as_tensor_on(observations: Any, device: th.device) -> Any:
+    """Observation tensors (or a dict of them) moved to ``device``."""
+    if isinstance(observations, dict):
+        return {key: value.to(device) for key, value in observations.items()}
+    return observations.to(device)
 
 
 def probe_observation(observation_space: spaces.Space) -> Any:
@@ -158,20 +184,47 @@ def probe_observation(observation_space: spaces.Space) -> Any:
     return as_batch(observation_space, sample)
 
 
-def no_feasible_action_error(state: int, feasible_fraction: float, n_drawn: int, n_samples_name: str) -> ValueError:
-    """The error for a state none of whose sampled candidates is feasible."""
+def no_feasible_action_error(
+    state: int, feasible_fraction: float, n_drawn: int, n_samples_name: str, observations: Any = None
+) -> ValueError:
+    """The error for a state none of whose sampled candidates is feasible (its observation shown where given)."""
+    shown = ""
+    if isinstance(observations, th.Tensor):
+        shown = f" (observation {np.round(observations[state].detach().cpu().numpy(), 4).tolist()})"
+    elif isinstance(observations, dict):
+        shown = f" (observation {{{', '.join(f'{key}: {value[state].tolist()}' for key, value in observations.items())}}})"
     return ValueError(
-        f"No feasible action among the {n_drawn} candidates drawn for state {state} of the batch "
+        f"No feasible action among the {n_drawn} candidates drawn for state {state} of the batch{shown} "
         f"({1 + MAX_EXTRA_ROUNDS} draws); the feasible fraction over the batch's candidates was {feasible_fraction:.3%}. "
         f"Raise {n_samples_name} so that every state finds feasible actions, or check that the constraint admits any "
         "action in this state"
     )
 
 
+class MaskedTable(NamedTuple):
+    """A table of sampled Q-values masked by a constraint (``mask_rows``)."""
+
+    #: ``[..., B, K']``, ``-inf`` where infeasible
+    q_values: th.Tensor
+    #: ``[K', d]``: the first draw of ``K`` candidates and any extra ones
+    candidates: th.Tensor
+    #: ``[B]``: each state's number of feasible candidates
+    n_feasible: th.Tensor
+    #: ``[B]``: each state's number of drawn candidates (``K``, plus ``K`` per extra draw made for it)
+    n_drawn: th.Tensor
+
+
 def mask_rows(
-    mask: th.Tensor, q_values: th.Tensor, candidates: th.Tensor, draw: Callable[[], tuple[th.Tensor, th.Tensor]],
-    evaluate: Callable[[th.Tensor], th.Tensor], shared_mask: Callable[[th.Tensor], th.Tensor], n_samples_name: str,
-) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    mask: th.Tensor,
+    q_values: th.Tensor,
+    candidates: th.Tensor,
+    draw: Callable[[], tuple[th.Tensor, th.Tensor]],
+    evaluate: Callable[[th.Tensor], th.Tensor],
+    shared_mask: Callable[[th.Tensor], th.Tensor],
+    n_samples_name: str,
+    exempt: th.Tensor | None = None,
+    observations: Any = None,
+) -> MaskedTable:
     """
     Mask a table of sampled Q-values with a state-dependent constraint, with extra draws for the states that have no
     feasible candidate (appended to the table, and feasible for those states only, so that every other state keeps
@@ -184,11 +237,16 @@ def mask_rows(
     :param evaluate: features ``[K, F]`` -> Q-values ``[..., B, K]``
     :param shared_mask: candidates ``[K, d]`` -> feasibility ``[B, K]``
     :param n_samples_name: the keyword that sets ``K``, for the error message
-    :return: the masked Q-values ``[..., B, K']`` (``-inf`` where infeasible), the candidates ``[K', d]`` and the
-        number of feasible candidates of each state ``[B]``
+    :param exempt: ``[B]`` bool, states whose candidates all count as feasible (terminal next states, whose value is
+        not used: no action is taken there)
+    :param observations: the states' observations, shown in the error message
     """
+    if exempt is not None:
+        mask = mask | exempt.unsqueeze(1)
+    n_samples = candidates.shape[0]
     masks, tables, drawn = [mask], [q_values], [candidates]
     missing = ~mask.any(dim=1)  # [B]
+    n_drawn = th.full_like(missing, n_samples, dtype=th.long)
     for _ in range(MAX_EXTRA_ROUNDS):
         if not bool(missing.any()):
             break
@@ -197,13 +255,15 @@ def mask_rows(
         masks.append(extra_mask)
         tables.append(evaluate(features))
         drawn.append(extra)
+        n_drawn += n_samples * missing
         missing = missing & ~extra_mask.any(dim=1)
     full_mask = th.cat(masks, dim=1)  # [B, K']
     if bool(missing.any()):
         state = int(missing.nonzero()[0, 0])
-        raise no_feasible_action_error(state, float(mask.float().mean()), full_mask.shape[1], n_samples_name)
+        feasible_fraction = float(mask.float().mean())
+        raise no_feasible_action_error(state, feasible_fraction, int(n_drawn[state]), n_samples_name, observations)
     table = th.cat(tables, dim=-1).masked_fill(~full_mask, -th.inf)
-    return table, th.cat(drawn), full_mask.sum(dim=1)
+    return MaskedTable(table, th.cat(drawn), full_mask.sum(dim=1), n_drawn)
 
 
 def feasible_uniform_actions(
@@ -242,7 +302,8 @@ def feasible_noisy_actions(
     """
     Exploration noise under a constraint: ``clip(action + noise, -1, 1)``, with the noise redrawn (up to
     ``MAX_NOISE_REDRAWS`` times) for the envs whose noisy action is infeasible; those still infeasible then take
-    their noiseless action, which is feasible.
+    their noiseless action, which is feasible. Each redraw is a call of the noise: a stateful noise (SB3's
+    ``OrnsteinUhlenbeckActionNoise``) advances once per redraw.
 
     :param actions: the feasible actions ``[n_envs, d]`` in ``[-1, 1]``
     :param noise: SB3's ``ActionNoise`` (each call is a new draw, ``[d]`` or ``[n_envs, d]``)

@@ -9,6 +9,7 @@ next state. With an entropy coefficient (``ent_coef``), both use the soft value 
 import io
 import math
 import pathlib
+import warnings
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
@@ -161,8 +162,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ``action_noise`` is given. ``"auto"`` / ``"auto_<init>"``: the same, with ``log tau`` learned (like SAC) so
         that the policy's entropy tracks ``target_entropy``.
     :param target_entropy: entropy the learned temperature aims for; ``"auto"`` is ``d log 2 - log(n_action_samples) / 2``
-        (see ``default_target_entropy``; plus the log of the bank's feasible fraction under a state-independent
-        ``action_constraint``), resolved when the model is built (it does not follow a later change of
+        (see ``default_target_entropy``; plus the log of the feasible fraction of the box under a state-independent
+        ``action_constraint``; a state-dependent one is not accounted for: set a number there), resolved when the model
+        is built (it does not follow a later change of
         ``n_action_samples``). Entropies are differential, estimated from the candidates (see
         ``selection.boltzmann_entropy``).
     :param target_network: ``True`` (default): targets come from a Polyak-averaged copy of the coefficient networks.
@@ -312,6 +314,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
         self.ent_coef_tensor: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Adam | None = None
         self.action_constraint = resolve_action_constraint(action_constraint, self.env)
+        #: whether the model has been given a ``VecNormalize`` env (saved: a loaded model then warns without one)
+        self.observations_normalized = False
+        self._warned_normalized_constraint = False
         if self.action_constraint is not None and _init_setup_model:
             # Probed here, before the replay buffer is allocated: a wrong output is a clear error at once.
             ConstraintMask(self.action_constraint, cast(spaces.Box, self.action_space), self.observation_space)
@@ -397,6 +402,40 @@ class BaseQFunctional(OffPolicyAlgorithm):
         """Let a state-dependent constraint read the observations in the env's units, through ``VecNormalize``."""
         vec_normalize = self._vec_normalize_env
         self.policy.observation_unnormalizer = None if vec_normalize is None else VecNormalizeObservations(vec_normalize)
+        self.observations_normalized = self.observations_normalized or vec_normalize is not None  # (saved)
+
+    def predict(  # type: ignore[override]
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        constraint_observation: np.ndarray | dict[str, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        SB3's ``predict``. Under a state-dependent action constraint, ``constraint_observation`` is the observation in
+        the env's own units when ``observation`` is normalised and the model has no ``VecNormalize`` env to
+        un-normalise it with (a model trained under ``VecNormalize`` and loaded without its env warns then).
+        """
+        constraint = self.policy.constraint
+        if (
+            constraint is not None
+            and not constraint.state_independent
+            and self.observations_normalized
+            and self._vec_normalize_env is None
+            and constraint_observation is None
+            and not self._warned_normalized_constraint
+        ):
+            self._warned_normalized_constraint = True
+            warnings.warn(
+                "This model was trained under VecNormalize and has no VecNormalize env now: its state-dependent action "
+                "constraint reads the observations given to predict as they are, in the env's units only if they are "
+                "not normalised. Load it with its VecNormalize env (load(path, env=...)), or pass the raw observations "
+                "as predict(..., constraint_observation=)",
+                UserWarning,
+                stacklevel=2,
+            )
+        return self.policy.predict(observation, state, episode_start, deterministic, constraint_observation)
 
     def _setup_ent_coef(self) -> None:
         """The temperature of the soft variant: a fixed tensor, or a learned ``log tau`` with its optimizer (as SAC)."""
@@ -406,8 +445,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
         learned, initial = parsed
         if self.target_entropy == "auto":
             self.target_entropy = default_target_entropy(self.policy.action_dim, self.n_action_samples)
-            if self.policy.bank_feasible_fraction is not None:  # the same place in the range of a smaller set
-                self.target_entropy += math.log(self.policy.bank_feasible_fraction)
+            if self.policy.feasible_fraction is not None:  # the same place in the range of a smaller set
+                self.target_entropy += math.log(self.policy.feasible_fraction)
         self.target_entropy = float(self.target_entropy)
         if learned:
             self.log_ent_coef = th.log(th.full((1,), initial, device=self.device)).requires_grad_(True)
@@ -472,8 +511,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
             coefficients, next_coefficients = self._coefficients(replay_data.observations, replay_data.next_observations)
             with th.no_grad():
                 next_observations = self.policy.constraint_observations(replay_data.next_observations)
+                terminal = replay_data.dones.squeeze(1) > 0
                 next_values = self._next_state_values(
-                    next_coefficients, temperature, next_observations, feasible_counts
+                    next_coefficients, temperature, next_observations, feasible_counts, terminal
                 )  # [B]
                 next_values = next_values.unsqueeze(1)  # [B, 1]
                 target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values  # [B, 1]
@@ -557,6 +597,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         temperature: th.Tensor | None,
         next_observations: PyTorchObs | None = None,
         feasible_counts: list[th.Tensor] | None = None,
+        terminal: th.Tensor | None = None,
     ) -> th.Tensor:
         """
         The bootstrapped value of each next state from ``n_bootstrap_samples`` shared candidates, and, when the action
@@ -567,6 +608,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
         :param next_observations: the next states in the env's units, for a state-dependent constraint
         :param feasible_counts: a list that receives each state's number of feasible sampled candidates ``[B]``
             (masked draws only), for the log
+        :param terminal: ``[B]`` bool, the terminal next states: their value is not used, and a constraint that admits
+            no action there is no error
         :return: ``[B]``
         """
         # One candidate set shared by the whole batch: target Q is one GEMM [n_critics, B, F] @ [F, K].
@@ -574,9 +617,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
         next_q_values = self.policy.evaluate_shared(next_coefficients, candidate_features)  # [n_critics, B, K]
         n_feasible = None
         if self.policy.masks_candidates:
-            next_q_values, candidates, n_feasible = self.policy.mask_infeasible(
-                next_coefficients, candidates, next_q_values, next_observations, "n_bootstrap_samples"
+            masked = self.policy.mask_infeasible(
+                next_coefficients, candidates, next_q_values, next_observations, "n_bootstrap_samples", exempt=terminal
             )  # -inf where infeasible: [n_critics, B, K'], [K', d], [B]
+            next_q_values, candidates, n_feasible = masked.q_values, masked.candidates, masked.n_feasible
             if feasible_counts is not None:
                 feasible_counts.append(n_feasible)
         optimizer = self.policy.action_optimizer
@@ -607,9 +651,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
         mean_coefficients = coefficients.mean(dim=0)  # [B, F]
         candidates, features = self.policy.sample_candidates(self.n_action_samples)
         q_values = self.policy.evaluate_shared(mean_coefficients, features)  # [B, K]
+        n_drawn = None
         if self.policy.masks_candidates:
-            q_values, _, _ = self.policy.mask_infeasible(mean_coefficients, candidates, q_values, observations)
-        entropy = boltzmann_entropy(q_values, temperature, self.policy.action_dim)
+            masked = self.policy.mask_infeasible(mean_coefficients, candidates, q_values, observations)
+            q_values, n_drawn = masked.q_values, masked.n_drawn
+        entropy = boltzmann_entropy(q_values, temperature, self.policy.action_dim, n_drawn)
         if self.policy.bank_feasible_fraction is not None:  # the candidates are uniform on the feasible set alone
             entropy = entropy + math.log(self.policy.bank_feasible_fraction)
         return entropy
@@ -688,6 +734,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
             "_polyak_target_params",
             "batch_norm_stats",
             "batch_norm_stats_target",
+            "_warned_normalized_constraint",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

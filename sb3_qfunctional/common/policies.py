@@ -27,7 +27,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_qfunctional.common.action_bank import DEFAULT_BANK_MEMORY_MB, ActionBank, resolve_bank_size
-from sb3_qfunctional.common.action_constraints import ConstraintMask, mask_rows
+from sb3_qfunctional.common.action_constraints import ConstraintMask, MaskedTable, mask_rows
 from sb3_qfunctional.common.action_optimizers import ActionOptimizer, make_action_optimizer
 from sb3_qfunctional.common.bases import ActionBasis, evaluate_paired, evaluate_per_state, evaluate_shared, make_basis
 from sb3_qfunctional.common.selection import boltzmann_index, greedy_index
@@ -371,22 +371,36 @@ class QFunctionalPolicy(BasePolicy):
             self.constraint = ConstraintMask(action_constraint, self.action_space, self.observation_space)
         #: the fraction of the bank that a state-independent constraint admitted (``None``: not restricted)
         self.bank_feasible_fraction: float | None = None
+        #: the feasible fraction of the box under a state-independent constraint (``None``: no such constraint)
+        self.feasible_fraction: float | None = None
         #: whether each draw is masked (a state-dependent constraint, or a state-independent one with no bank)
         self.masks_candidates = self.constraint is not None
         #: the observations in the env's units, from the algorithm's ``VecNormalize`` (``None``: as given)
         self.observation_unnormalizer: Callable[[PyTorchObs], PyTorchObs] | None = None
         self._env_observation: PyTorchObs | None = None
-        if self.constraint is None or not self.constraint.state_independent or self.bank is None:
+        if self.constraint is None or not self.constraint.state_independent:
             return
-        size = self.bank.size
-        self.bank_feasible_fraction = self.bank.restrict(self.constraint.filter)
-        if self.bank.size == 0:
+        if self.bank is None:
+            size = 65_536
+            self.feasible_fraction = self.constraint.feasible_fraction(self.basis.scale.device, size)
+        else:
+            size = self.bank.size
+            self.feasible_fraction = self.bank_feasible_fraction = self.bank.restrict(self.constraint.filter)
+            self.masks_candidates = False
+        if self.feasible_fraction == 0:
             raise ValueError(
-                f"The action constraint admits none of the action bank's {size} uniform actions: its feasible set is "
-                "empty, or too small to sample (check the constraint's units: it receives actions in the env's own "
-                f"units, within the bounds {self.action_space.low} to {self.action_space.high})"
+                f"The action constraint admits none of {size} uniform actions: its feasible set is empty, or too small "
+                "to sample (check the constraint's units: it receives actions in the env's own units, within the "
+                f"bounds {self.action_space.low} to {self.action_space.high})"
             )
-        self.masks_candidates = False
+        if self.bank is not None and self.bank.size < self.n_action_samples:
+            warnings.warn(
+                f"The action constraint leaves {self.bank.size} of the bank's {size} actions, fewer than the "
+                f"n_action_samples={self.n_action_samples} drawn at once: draws repeat actions. Raise bank_memory_mb "
+                "(or bank_size)",
+                UserWarning,
+                stacklevel=4,
+            )
 
     def _draw_deterministic_candidates(self, n_samples: int) -> th.Tensor:
         """The fixed candidates of ``predict(deterministic=True)``: from the restricted bank under a constraint."""
@@ -406,6 +420,11 @@ class QFunctionalPolicy(BasePolicy):
     @staticmethod
     def _after_load_state_dict(module: nn.Module, _incompatible_keys: Any) -> None:
         assert isinstance(module, QFunctionalPolicy)
+        if module.bank_feasible_fraction is not None and module.constraint is not None:
+            # Saved without this constraint (e.g. load(path, action_constraint=...)): the fixed candidates are not
+            # masked, so they are redrawn from the restricted bank when any is infeasible.
+            if not bool(module.constraint.filter(module.deterministic_candidates).all()):
+                module.deterministic_candidates = module._draw_deterministic_candidates(module.n_action_samples)
         module._refresh_deterministic_features()
 
     def _refresh_deterministic_features(self) -> None:
@@ -541,7 +560,8 @@ class QFunctionalPolicy(BasePolicy):
         observations: PyTorchObs | None,
         n_samples_name: str = "n_action_samples",
         generator: th.Generator | None = None,
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        exempt: th.Tensor | None = None,
+    ) -> MaskedTable:
         """
         Mask a table of sampled Q-values with the constraint (``action_constraints.mask_rows``): ``-inf`` where
         infeasible, with extra draws for the states that have no feasible candidate.
@@ -552,7 +572,9 @@ class QFunctionalPolicy(BasePolicy):
         :param observations: ``[B, ...]`` in the env's units (``constraint_observations``)
         :param n_samples_name: the keyword that sets ``K``, for the error message
         :param generator: the random generator of the extra draws (``None``: torch's global one)
-        :return: Q-values ``[..., B, K']``, candidates ``[K', d]`` and each state's number of feasible ones ``[B]``
+        :param exempt: ``[B]`` bool, states left unmasked (terminal next states, whose value is not used)
+        :return: the masked Q-values ``[..., B, K']``, the candidates ``[K', d]``, and each state's numbers of
+            feasible and of drawn candidates ``[B]``
         """
         assert self.constraint is not None
         constraint, batch_size, n_samples = self.constraint, q_values.shape[-2], candidates.shape[0]
@@ -569,6 +591,8 @@ class QFunctionalPolicy(BasePolicy):
             lambda features: self.evaluate_shared(coefficients, features),
             lambda extra: constraint.shared(extra, observations, batch_size),
             n_samples_name,
+            exempt,
+            observations,
         )
 
     def predict(  # type: ignore[override]
@@ -616,9 +640,8 @@ class QFunctionalPolicy(BasePolicy):
         generator = th.Generator(device=coefficients.device).manual_seed(0) if deterministic else None
         env_observations = self.constraint_observations(observation)
         if self.masks_candidates:
-            q_values, candidates, _ = self.mask_infeasible(
-                coefficients, candidates, q_values, env_observations, generator=generator
-            )
+            masked = self.mask_infeasible(coefficients, candidates, q_values, env_observations, generator=generator)
+            q_values, candidates = masked.q_values, masked.candidates
         if not deterministic and self.temperature.item() > 0:
             return candidates[boltzmann_index(q_values, self.temperature)]
         if self.action_optimizer is None:

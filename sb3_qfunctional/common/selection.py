@@ -111,7 +111,9 @@ def boltzmann_index(q_values: th.Tensor, temperature: float | th.Tensor) -> th.T
     return (q_values / temperature + gumbel).argmax(dim=1)
 
 
-def boltzmann_entropy(q_values: th.Tensor, temperature: float | th.Tensor, action_dim: int) -> th.Tensor:
+def boltzmann_entropy(
+    q_values: th.Tensor, temperature: float | th.Tensor, action_dim: int, n_drawn: th.Tensor | None = None
+) -> th.Tensor:
     """
     Differential entropy of the Boltzmann policy over ``k`` candidates drawn uniformly from ``[-1, 1]^d``.
 
@@ -122,10 +124,13 @@ def boltzmann_entropy(q_values: th.Tensor, temperature: float | th.Tensor, actio
     :param q_values: ``[batch, n_samples]``
     :param temperature: ``tau > 0``
     :param action_dim: ``d``
+    :param n_drawn: ``[batch]``, how many candidates were drawn for each state, when not all ``n_samples`` columns
+        (a constrained table with extra draws for some states: ``action_constraints.MaskedTable``)
     :return: ``[batch]``
     """
     # The same estimate holds on a feasible subset (infeasible candidates at -inf, weight 0): the proposal density
     # there is 2^-d k / k_feasible and the policy's w_i k_feasible / volume = w_i k 2^-d.
     log_weights = th.log_softmax(q_values / temperature, dim=1)
     discrete_entropy = -(log_weights.exp() * log_weights.where(log_weights > -th.inf, 0.0)).sum(dim=1)
-    return discrete_entropy - math.log(q_values.shape[1]) + action_dim * math.log(2.0)
+    log_k = math.log(q_values.shape[1]) if n_drawn is None else n_drawn.to(q_values.dtype).log()
+    return discrete_entropy - log_k + action_dim * math.log(2.0)
