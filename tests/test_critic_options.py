@@ -193,3 +193,19 @@ def test_bad_critic_options_are_clear_errors(policy_kwargs, message):
 def test_target_network_must_be_a_bool():
     with pytest.raises(ValueError, match="target_network must be True or False"):
         QFunctional("QFPolicy", QuadraticBandit(), target_network="no", **FAST)  # type: ignore[arg-type]
+
+
+def test_the_cpu_tanh_is_tanh_in_value_and_gradient():
+    from sb3_qfunctional.common.torch_layers import CPUTanh
+
+    extremes = th.tensor([0.0, 1e-8, -1e-8, 20.0, -20.0, 100.0, -100.0])
+    inputs = th.cat([th.randn(CPUTanh.MIN_ELEMENTS) * 3, extremes]).requires_grad_(True)  # large enough for the sigmoid
+    ours = CPUTanh()(inputs)
+    reference = th.tanh(inputs)
+    assert (ours - reference).abs().max() < 3e-7 and ours.abs().max() <= 1.0
+    grad = th.randn_like(inputs)
+    (ours_grad,) = th.autograd.grad(ours, inputs, grad)
+    (reference_grad,) = th.autograd.grad(reference, inputs, grad)
+    assert th.allclose(ours_grad, reference_grad, atol=2e-6)
+    assert isinstance(EnsembleMLP(2, 6, 3, [8, 8], th.nn.Tanh).activations[0], CPUTanh)
+    assert isinstance(EnsembleMLP(2, 6, 3, [8, 8], th.nn.ReLU).activations[0], th.nn.ReLU)

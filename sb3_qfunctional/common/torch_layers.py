@@ -62,6 +62,43 @@ class EnsembleLinear(nn.Module):
         return f"n_members={self.n_members}, in_features={self.in_features}, out_features={self.out_features}"
 
 
+class _SigmoidTanh(th.autograd.Function):
+    """``tanh(x) = 2 sigmoid(2x) - 1``, with tanh's own backward, ``grad * (1 - y^2)``."""
+
+    @staticmethod
+    def forward(ctx: Any, inputs: th.Tensor) -> th.Tensor:
+        outputs = th.sigmoid(inputs * 2).mul_(2).sub_(1)
+        ctx.save_for_backward(outputs)
+        return outputs
+
+    @staticmethod
+    def backward(ctx: Any, grad_output: th.Tensor) -> th.Tensor:
+        (outputs,) = ctx.saved_tensors
+        return th.ops.aten.tanh_backward(grad_output, outputs)
+
+
+class CPUTanh(nn.Module):
+    """
+    ``nn.Tanh`` (the paper's activation), computed on the CPU as ``2 sigmoid(2x) - 1``: the same function, within 2e-7
+    of ``torch.tanh`` in float32, because torch's CPU tanh kernel is several times slower than its sigmoid on some
+    processors (measured on a 2-core AMD EPYC, AVX2 build, one thread: 1.04 ms against 0.27 ms for ``[2, 512, 256]``;
+    tanh was 19 % of a QFunctionalTD3 update there). On other devices, and for inputs of fewer than ``MIN_ELEMENTS``
+    (acting on a few observations, where the extra autograd function's overhead would cost more), ``torch.tanh``.
+    """
+
+    MIN_ELEMENTS = 16_384
+
+    def forward(self, inputs: th.Tensor) -> th.Tensor:
+        if inputs.device.type != "cpu" or inputs.numel() < self.MIN_ELEMENTS:
+            return th.tanh(inputs)
+        return _SigmoidTanh.apply(inputs)
+
+
+def make_activation(activation_fn: type[nn.Module]) -> nn.Module:
+    """An instance of the activation, ``CPUTanh`` for ``nn.Tanh`` (the same function, faster on the CPU)."""
+    return CPUTanh() if activation_fn is nn.Tanh else activation_fn()
+
+
 class EnsembleLayerNorm(nn.Module):
     """
     Layer normalisation over the features of each member, with a learned scale and shift per member.
@@ -151,7 +188,7 @@ class EnsembleMLP(nn.Module):
         super().__init__()
         sizes = [input_dim, *net_arch, output_dim]
         self.layers = nn.ModuleList([EnsembleLinear(n_members, a, b) for a, b in itertools.pairwise(sizes)])
-        self.activations = nn.ModuleList([activation_fn() for _ in net_arch])
+        self.activations = nn.ModuleList([make_activation(activation_fn) for _ in net_arch])
         kwargs = normalization_kwargs or {}
         # Applied to the input of layer i (batch renorm) or to the output of hidden layer i (layer norm); identity else.
         normalized_sizes = sizes[:-1] if normalization == "batch_renorm" else net_arch
