@@ -736,8 +736,9 @@ def run_counts(runs: Sequence[Run]) -> str:
     reused = sum(run.reused for run in runs)
     trained = sum(run.finished and not run.reused for run in runs)
     text = f"{trained} runs trained by this call, {reused} reused from earlier calls with the same command"
-    here = machine_description()
-    elsewhere = Counter(run.machine or "a machine not recorded" for run in runs if run.reused and run.machine != here)
+    here = machine_description(dated=False)
+    machines = [run.machine.split("; run on ")[0] or "a machine not recorded" for run in runs if run.reused]
+    elsewhere = Counter(machine for machine in machines if machine != here)
     text += "".join(f"; {count} of them trained on {machine}" for machine, count in elsewhere.items())
     stop_files = {run.folder.parent / "STOP" for run in runs if (run.folder.parent / "STOP").exists()}
     return text + "".join(f"; {path} exists, so no new runs were started" for path in sorted(stop_files))

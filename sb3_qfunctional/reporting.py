@@ -35,8 +35,8 @@ def library_versions() -> dict[str, str]:
     return versions
 
 
-def machine_description() -> str:
-    """CPU model, core count, OS, Python and library versions, and the date, for a results file."""
+def machine_description(dated: bool = True) -> str:
+    """CPU model, core count, OS, Python and library versions, and (``dated``) the date, for a results file."""
     import torch
 
     cpu = platform.processor() or platform.machine()
@@ -52,7 +52,7 @@ def machine_description() -> str:
     return (
         f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}; "
         f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads), "
-        f"{libraries}; run on {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}"
+        f"{libraries}" + (f"; run on {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}" if dated else "")
     )
 
 

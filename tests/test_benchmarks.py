@@ -223,7 +223,7 @@ def test_finished_runs_are_archived_and_reused_from_the_archive_on_another_machi
     record = json.loads((first.archive / "run.json").read_text())
     assert record["command"] == portable(first.command) and record["returncode"] == 0
     assert str(tmp_path) not in json.dumps(record["command"]) and "<run folder>" in record["command"]
-    assert record["machine"] == reporting.machine_description()
+    assert record["machine"].startswith(reporting.machine_description(dated=False) + "; run on ")
     # a new machine: no log folder at all, only the committed archive
     elsewhere = run_all(variants=[variant], log_folder=tmp_path / "other_logs", **arguments)[0]
     assert elsewhere.reused and elsewhere.archived and elsewhere.cpu_seconds == first.cpu_seconds
