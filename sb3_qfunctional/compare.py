@@ -181,9 +181,7 @@ class Run:
                 f"settings {settings}); use another --log-folder, or --rerun to replace it"
             )
         if record.get("returncode") == 0:
-            self.wall_seconds, self.cpu_seconds = record["wall_seconds"], record["cpu_seconds"]
-            self.returncode, self.reused, self.machine = 0, True, record.get("machine", "")
-            self.monitor = record.get("monitor", {})
+            self._reuse(record)
             if self.archive is not None and not _read_record(self.archive):
                 self.save_to_archive(record)  # finished before archiving existed, or archived elsewhere
         else:
@@ -197,10 +195,15 @@ class Run:
             return False
         if record.get("command") != portable(self.command) or record.get("settings") != self.settings:
             raise ValueError(f"{self.archive} holds the record of another command or settings than its name says")
-        self.wall_seconds, self.cpu_seconds = _seconds(record["wall_seconds"]), _seconds(record["cpu_seconds"])
-        self.returncode, self.reused, self.archived, self.machine = 0, True, True, record.get("machine", "")
-        self.monitor = record.get("monitor", {})
+        self._reuse(record)
+        self.archived = True
         return True
+
+    def _reuse(self, record: dict[str, Any]) -> None:
+        """Take a finished run's times, machine and monitor totals from its record."""
+        self.wall_seconds, self.cpu_seconds = _seconds(record["wall_seconds"]), _seconds(record["cpu_seconds"])
+        self.returncode, self.reused, self.machine = 0, True, record.get("machine", "")
+        self.monitor = record.get("monitor", {})
 
     def archive_digest(self) -> str:
         """The hash (16 hex digits) of the run's portable command and settings that names its archive folder."""

@@ -215,7 +215,6 @@ class MaskedTable(NamedTuple):
 
 
 def mask_rows(
-    mask: th.Tensor,
     q_values: th.Tensor,
     candidates: th.Tensor,
     draw: Callable[[], tuple[th.Tensor, th.Tensor]],
@@ -230,7 +229,6 @@ def mask_rows(
     feasible candidate (appended to the table, and feasible for those states only, so that every other state keeps
     exactly its first draw).
 
-    :param mask: ``[B, K]`` feasibility of the first draw
     :param q_values: ``[..., B, K]``
     :param candidates: ``[K, d]``
     :param draw: a new draw of ``K`` candidates and their features
@@ -241,6 +239,7 @@ def mask_rows(
         not used: no action is taken there)
     :param observations: the states' observations, shown in the error message
     """
+    mask = shared_mask(candidates)  # [B, K], the first draw
     if exempt is not None:
         mask = mask | exempt.unsqueeze(1)
     n_samples = candidates.shape[0]

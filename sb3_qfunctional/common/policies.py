@@ -584,12 +584,11 @@ class QFunctionalPolicy(BasePolicy):
             return actions, self.basis(actions)
 
         return mask_rows(
-            constraint.shared(candidates, observations, batch_size),
             q_values,
             candidates,
             draw,
             lambda features: self.evaluate_shared(coefficients, features),
-            lambda extra: constraint.shared(extra, observations, batch_size),
+            lambda drawn: constraint.shared(drawn, observations, batch_size),
             n_samples_name,
             exempt,
             observations,
@@ -608,8 +607,8 @@ class QFunctionalPolicy(BasePolicy):
         in the env's own units when ``observation`` is not (normalised by ``VecNormalize``); without it, see
         ``constraint_observations``.
         """
-        if constraint_observation is None or self.constraint is None:
-            return super().predict(observation, state, episode_start, deterministic)
+        if constraint_observation is None or self.constraint is None or self.constraint.state_independent:
+            return super().predict(observation, state, episode_start, deterministic)  # (no state to read)
         self._env_observation, _ = self.obs_to_tensor(constraint_observation)
         try:
             return super().predict(observation, state, episode_start, deterministic)
