@@ -14,7 +14,8 @@ standard error), final returns (mean ± std, and the IQM with a 95 % bootstrap c
 and environment steps per second (per second of wall clock and per second of the process's CPU time).
 
 Runs are resumable: each one trains in ``<log-folder>/<env>_<steps>/<algo>_seed<seed>`` and, when it finishes, leaves a
-``run.json`` there with its command, timings, and the hash of its YAML file and the package version. A later call
+``run.json`` there with its command, timings, the hash of the YAML entry it trains with (its env's, or ``default``)
+and the package version. A later call
 with the same settings reuses a finished run instead of training it again (``--rerun`` retrains; a finished run of
 other settings in the folder is an error, never silently deleted), so a long comparison can be spread over several
 sessions; a lock file beside each run folder keeps two calls on one log folder from training the same run, and
@@ -29,7 +30,8 @@ steps it resumed at. A run that failed with an error is trained again from the s
 
 Finished runs are also archived, so that a study outlives the machine it ran on: each one copies its record and its
 ``evaluations.npz`` (a few kB, no model) to ``--archive-folder`` (default ``<output-dir>/runs``, committed with the
-results) as ``<env>_<steps>/<run folder>-<hash of its command and settings>/``. A later call, on any machine, reuses
+results, so never git-ignored) as ``<env>_<steps>/<run folder>-<hash of its command and settings>/``. A later call, on
+any machine, reuses
 an archived run whose command (less the paths) and settings are the same, when its log folder holds no finished run;
 the report names the machines that trained the reused runs. An archived run has no model: the tools that load trained
 models (``policy_quality``, ``sampling_sweep``) need its log folder.
@@ -232,12 +234,34 @@ class Run:
 
     @property
     def settings(self) -> dict[str, str]:
-        """What the command line does not show: the YAML file's hash and the package version."""
+        """
+        What the command line does not show: the hash of the YAML entry the zoo trains this run's env with, and the
+        package version. Only that entry counts, so that adding or editing another env's entry leaves finished runs
+        reusable.
+        """
         from sb3_qfunctional import __version__
 
-        yaml_file = self.variant.yaml_file()
-        digest = hashlib.sha256(yaml_file.read_bytes()).hexdigest()[:16] if yaml_file.exists() else "none"
-        return {"yaml_sha256": digest, "sb3_qfunctional": __version__}
+        env_id = self.command[self.command.index("--env") + 1] if "--env" in self.command[:-1] else ""
+        return {"yaml_entry_sha256": yaml_entry_digest(self.variant.yaml_file(), env_id), "sb3_qfunctional": __version__}
+
+
+def yaml_entry_digest(yaml_file: Path, env_id: str) -> str:
+    """
+    The hash (16 hex digits) of the entry of ``yaml_file`` that RL Zoo trains ``env_id`` with: the env's own entry,
+    else ``default`` (the zoo's rule). ``"none"`` when the file does not exist; the whole file's hash when it has
+    neither entry (the zoo then stops with its own error).
+    """
+    if not yaml_file.is_file():
+        return "none"
+    import yaml
+
+    with open(yaml_file) as handle:
+        entries = yaml.load(handle, Loader=yaml.UnsafeLoader)  # the zoo's loader (entries may hold python tags)
+    entry = next((entries[key] for key in (env_id, "default") if isinstance(entries, dict) and key in entries), None)
+    if entry is None:
+        return hashlib.sha256(yaml_file.read_bytes()).hexdigest()[:16]
+    text = json.dumps(entry, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _read_record(folder: Path) -> dict[str, Any]:

@@ -3,6 +3,8 @@
 import argparse
 import csv
 import json
+import shutil
+import subprocess
 from pathlib import Path
 
 import gymnasium as gym
@@ -15,6 +17,8 @@ from torch import nn
 from benchmarks import ablations, action_optimizers, policy_quality, sampling_sweep, speed, sweeps
 from sb3_qfunctional import QFunctionalTD3, reporting
 from sb3_qfunctional.compare import (
+    ARCHIVE_FOLDER_NAME,
+    DEFAULT_OUTPUT_DIR,
     Run,
     Variant,
     portable,
@@ -24,6 +28,7 @@ from sb3_qfunctional.compare import (
     train_command,
     unfinished_lines,
     write_results,
+    yaml_entry_digest,
 )
 from sb3_qfunctional.zoo import hyperparams_file
 
@@ -169,7 +174,9 @@ def test_a_variant_trains_with_the_yaml_file_of_its_hyperparameter_set(tmp_path)
     for variant in (paper, default):
         command = train_command("Hopper-v5", variant, 0, 1000, 100, 1, tmp_path)
         assert command[command.index("--conf-file") + 1] == str(hyperparams_file("td3", variant.hyperparams))
-    settings = [Run(variant, 0, tmp_path).settings["yaml_sha256"] for variant in (paper, default)]
+    settings = [
+        Run(variant, 0, tmp_path, command=command).settings["yaml_entry_sha256"] for variant in (paper, default)
+    ]
     assert settings[0] != settings[1]  # a finished run of one set is never reused for the other
     assert "--conf-file" not in train_command("Pendulum-v1", Variant("ppo", "ppo"), 0, 100, 10, 1, tmp_path)
     with pytest.raises(ValueError, match="Unknown hyperparameter set"):
@@ -188,7 +195,7 @@ def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
     first = run_all(variants=[variant], **arguments)[0]
     assert first.finished and not first.reused and first.cpu_seconds > 0
     record = json.loads((first.folder / "run.json").read_text())
-    assert record["returncode"] == 0 and record["command"] == first.command and "yaml_sha256" in record["settings"]
+    assert record["returncode"] == 0 and record["command"] == first.command and "yaml_entry_sha256" in record["settings"]
     assert record["libraries"]["torch"] == th.__version__ and record["libraries"]["gymnasium"] == gym.__version__
     again = run_all(variants=[variant], **arguments)[0]
     assert again.reused and again.wall_seconds == first.wall_seconds
@@ -376,3 +383,27 @@ def test_constrained_smoke_reports_the_infeasible_actions_each_algorithm_sent(tm
     assert fractions["constrained"] == 0.0  # every action the constrained Q-functional sent was feasible
     assert fractions["zoo"] > 0.1  # TD3 ignores the constraint: its warm-up and its own actions leave the spheres
     assert "| qfunctional_td3_constrained | 0.0000 | 0.0000 |" in text and "not decided, runs missing" in text
+
+
+def test_a_run_s_settings_hash_only_the_yaml_entry_it_trains_with(tmp_path):
+    yaml_file = tmp_path / "td3.yml"
+    yaml_file.write_text("Hopper-v5:\n  n_timesteps: 1000\n  policy: 'MlpPolicy'\nWalker2d-v5:\n  n_timesteps: 10\n")
+    digest = yaml_entry_digest(yaml_file, "Hopper-v5")
+    yaml_file.write_text(yaml_file.read_text() + "Ant-v5:\n  n_timesteps: 5\n")  # another env's entry added
+    assert yaml_entry_digest(yaml_file, "Hopper-v5") == digest
+    yaml_file.write_text(yaml_file.read_text().replace("n_timesteps: 1000", "n_timesteps: 2000"))  # its own changed
+    assert yaml_entry_digest(yaml_file, "Hopper-v5") != digest
+    assert yaml_entry_digest(yaml_file, "Walker2d-v5") != yaml_entry_digest(yaml_file, "Hopper-v5")
+    yaml_file.write_text(yaml_file.read_text() + "default:\n  n_timesteps: 7\n")
+    assert yaml_entry_digest(yaml_file, "Pendulum-v1") == yaml_entry_digest(yaml_file, "default")
+    assert yaml_entry_digest(tmp_path / "absent.yml", "Hopper-v5") == "none"
+
+
+def test_the_default_archive_folder_is_not_git_ignored():
+    """The archive is committed with the results: a .gitignore rule that hides it loses every run with the machine."""
+    root = Path(__file__).resolve().parents[1]
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    archive = DEFAULT_OUTPUT_DIR / ARCHIVE_FOLDER_NAME / "Hopper-v5_100000" / "td3_seed0-0123456789abcdef" / "run.json"
+    ignored = subprocess.run(["git", "check-ignore", "-q", str(archive)], cwd=root, check=False)
+    assert ignored.returncode == 1, f"{archive} is git-ignored: see `git check-ignore -v {archive}`"
