@@ -61,6 +61,8 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "crossq_gradient_targets": ("crossq_gradient, and the targets' maximisers refined too (about 10x the update cost)",
                                 (*CROSSQ, "action_optimizer:'gradient'", "action_optimizer_kwargs:dict(refine_targets=True)")),
     "crossq_utd2": ("crossq with 2 gradient steps per env step", (*CROSSQ, "gradient_steps:2")),
+    "nstep3": ("lr1e-3_ls5k with 3-step returns (SB3's NStepReplayBuffer)", (*FAST, "n_steps:3")),
+    "utd2": ("lr1e-3_ls5k with 2 gradient steps per env step", (*FAST, "gradient_steps:2")),
 }  # fmt: skip
 
 

@@ -56,8 +56,20 @@ def machine_description(dated: bool = True) -> str:
     )
 
 
+HAND_NOTES_HEADING = "## Notes (added by hand"  # the start of a report's hand-written last section
+
+
 def write_report(path: Path, lines: list[str]) -> Path:
-    """Write a markdown report (one line each) and print it; returns ``path``."""
+    """
+    Write a markdown report (one line each) and print it; returns ``path``. A hand-written last section of the
+    report being replaced (from a line that starts with ``HAND_NOTES_HEADING`` to the end) is kept at the end of the
+    new one, so that regenerating a report never loses its notes.
+    """
+    if path.is_file() and not any(line.startswith(HAND_NOTES_HEADING) for line in lines):
+        old = path.read_text().splitlines()
+        start = next((index for index, line in enumerate(old) if line.startswith(HAND_NOTES_HEADING)), None)
+        if start is not None:
+            lines = [*lines, "", *old[start:]]
     path.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return path

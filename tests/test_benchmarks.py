@@ -407,3 +407,14 @@ def test_the_default_archive_folder_is_not_git_ignored():
     archive = DEFAULT_OUTPUT_DIR / ARCHIVE_FOLDER_NAME / "Hopper-v5_100000" / "td3_seed0-0123456789abcdef" / "run.json"
     ignored = subprocess.run(["git", "check-ignore", "-q", str(archive)], cwd=root, check=False)
     assert ignored.returncode == 1, f"{archive} is git-ignored: see `git check-ignore -v {archive}`"
+
+
+def test_regenerating_a_report_keeps_its_hand_written_notes(tmp_path):
+    path = tmp_path / "report.md"
+    reporting.write_report(path, ["# Report", "", "| a | 1 |"])
+    notes = [f"{reporting.HAND_NOTES_HEADING}; keep them)", "", "- seed 100 was killed and resumed"]
+    path.write_text(path.read_text() + "\n" + "\n".join(notes) + "\n")
+    reporting.write_report(path, ["# Report", "", "| a | 2 |"])
+    assert path.read_text().splitlines() == ["# Report", "", "| a | 2 |", "", *notes]
+    reporting.write_report(path, ["# Report", "", *notes[:1], "- new notes"])  # a report that writes its own: as is
+    assert path.read_text().splitlines() == ["# Report", "", *notes[:1], "- new notes"]
