@@ -63,6 +63,8 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "crossq_utd2": ("crossq with 2 gradient steps per env step", (*CROSSQ, "gradient_steps:2")),
     "nstep3": ("lr1e-3_ls5k with 3-step returns (SB3's NStepReplayBuffer)", (*FAST, "n_steps:3")),
     "utd2": ("lr1e-3_ls5k with 2 gradient steps per env step", (*FAST, "gradient_steps:2")),
+    "bs256": ("lr1e-3_ls5k with batches of 256 (RL Zoo's TD3 and SAC; the paper's 512 costs twice the update)",
+              (*FAST, "batch_size:256")),
     "gradient": ("lr1e-3_ls5k, the action taken refined by gradient ascent", (*FAST, "action_optimizer:'gradient'")),
 }  # fmt: skip
 
