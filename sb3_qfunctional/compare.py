@@ -552,9 +552,16 @@ def summarise(runs: Sequence[Run], env_id: str, steps: int) -> Summary:
         if not done:
             continue
         series = [run.evaluations(env_id) for run in done]
-        n_evals = min(len(timesteps) for timesteps, _ in series)
-        summary.curves[label] = (series[0][0][:n_evals], np.stack([returns[:n_evals] for _, returns in series]))
-        summary.final_returns[label] = summary.curves[label][1][:, -1]
+        # The evaluations every run has (a run rebuilt from a results file may keep only its last one), so that
+        # each curve point and the final return average the same steps of every seed.
+        common = series[0][0]
+        for timesteps, _ in series[1:]:
+            common = np.intersect1d(common, timesteps)
+        if len(common) == 0:
+            raise ValueError(f"The finished runs of {label} on {env_id} have no evaluation step in common")
+        returns = np.stack([values[np.isin(timesteps, common)] for timesteps, values in series])
+        summary.curves[label] = (common, returns)
+        summary.final_returns[label] = returns[:, -1]
         summary.wall_speed[label] = _mean_speed(steps, [run.wall_seconds for run in done])
         summary.cpu_speed[label] = _mean_speed(steps, [run.cpu_seconds for run in done])
     return summary
@@ -624,10 +631,11 @@ def write_results(
         plot_curves(summary.curves, env_id, output_dir / f"{name}.png")
     with open(output_dir / f"{name}.csv", "w") as csv_file:
         csv_file.write("variant,seed,timesteps,mean_return\n")
-        for label, (timesteps, returns) in summary.curves.items():
-            seeds = [run.seed for run in runs if run.variant.label == label and run.finished]
-            for seed, row in zip(seeds, returns, strict=True):
-                csv_file.writelines(f"{label},{seed},{t},{r}\n" for t, r in zip(timesteps, row, strict=True))
+        for label in summary.curves:  # each run's own evaluations (the curves keep the steps every run has)
+            for run in runs:
+                if run.variant.label == label and run.finished:
+                    timesteps, returns = run.evaluations(env_id)
+                    csv_file.writelines(f"{label},{run.seed},{t},{r}\n" for t, r in zip(timesteps, returns, strict=True))
     iqm = iqm_with_ci(summary.final_returns, bootstrap_reps) if summary.final_returns else {}
     lines = [RESULTS_HEADER, "|---|---|---|---|---|---|"]
     lines += [results_row(label, summary, iqm) for label in summary.final_returns]

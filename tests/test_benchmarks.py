@@ -418,3 +418,23 @@ def test_regenerating_a_report_keeps_its_hand_written_notes(tmp_path):
     assert path.read_text().splitlines() == ["# Report", "", "| a | 2 |", "", *notes]
     reporting.write_report(path, ["# Report", "", *notes[:1], "- new notes"])  # a report that writes its own: as is
     assert path.read_text().splitlines() == ["# Report", "", *notes[:1], "- new notes"]
+
+
+def test_summaries_average_the_evaluations_every_run_has(tmp_path):
+    """A run rebuilt with its last evaluation only must not truncate the others' curves to their first point."""
+    from sb3_qfunctional.compare import summarise
+
+    variant, runs = Variant("td3", "td3"), []
+    for seed, (timesteps, returns) in enumerate([([100, 200, 300], [1.0, 2.0, 3.0]), ([300], [5.0])]):
+        archive = tmp_path / f"seed{seed}"
+        archive.mkdir()
+        np.savez(archive / "evaluations.npz", timesteps=np.array(timesteps), results=np.array(returns)[:, None])
+        runs.append(Run(variant, seed, tmp_path, returncode=0, archive=archive, archived=True))
+    summary = summarise(runs, "Pendulum-v1", 300)
+    assert summary.curves["td3"][0].tolist() == [300]
+    assert summary.final_returns["td3"].tolist() == [3.0, 5.0]
+    summary = summarise(runs[:1], "Pendulum-v1", 300)
+    assert summary.curves["td3"][0].tolist() == [100, 200, 300] and summary.final_returns["td3"].tolist() == [3.0]
+    np.savez(tmp_path / "seed1" / "evaluations.npz", timesteps=np.array([250]), results=np.array([[5.0]]))
+    with pytest.raises(ValueError, match="no evaluation step in common"):
+        summarise(runs, "Pendulum-v1", 300)
