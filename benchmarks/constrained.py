@@ -132,7 +132,8 @@ def main(argv: list[str] | None = None) -> Path:
             if fractions:
                 lines.append(f"| {variant.label} | {', '.join(f'{value:.4f}' for value in fractions)} "
                              f"| {np.mean(fractions):.4f} |")  # fmt: skip
-        lines += target_lines(iqm)
+        n_seeds = {label: len(returns) for label, returns in summary.final_returns.items()}
+        lines += target_lines(iqm, n_seeds, args.seeds)
         lines += unfinished_lines(task_runs)
     if any(summary.curves for summary in summaries.values()):
         plot(summaries, args.output_dir / f"{name}.png")
@@ -140,15 +141,23 @@ def main(argv: list[str] | None = None) -> Path:
     return write_report(args.output_dir / f"{name}.md", lines)
 
 
-def target_lines(iqm: dict[str, tuple[float, float, float]]) -> list[str]:
-    """Whether the constrained Q-functional's IQM is at least both baselines' on this task."""
-    baselines = [label for label in ("td3", "sac") if label in iqm]
-    if CONSTRAINED not in iqm or len(baselines) < 2:
-        return ["", "Target (the constrained Q-functional's IQM at least TD3's and SAC's): not decided, runs missing."]
-    met = all(iqm[CONSTRAINED][0] >= iqm[label][0] for label in baselines)
-    versus = ", ".join(f"{label} {iqm[label][0]:.1f}" for label in baselines)
-    return ["", f"Target (the constrained Q-functional's IQM at least TD3's and SAC's): {'met' if met else 'not met'} "
-            f"({CONSTRAINED} {iqm[CONSTRAINED][0]:.1f}; {versus})."]  # fmt: skip
+def target_lines(iqm: dict[str, tuple[float, float, float]], n_seeds: dict[str, int], seeds: int) -> list[str]:
+    """
+    Whether the constrained Q-functional's IQM is at least both baselines' on this task: decided only once each of
+    the three has its ``seeds`` finished runs (``n_seeds``: the finished runs per label).
+    """
+    title = "Target (the constrained Q-functional's IQM at least TD3's and SAC's)"
+    labels = (CONSTRAINED, "td3", "sac")
+    if any(label not in iqm for label in labels):
+        return ["", f"{title}: not decided, runs missing."]
+    ahead = all(iqm[CONSTRAINED][0] >= iqm[label][0] for label in labels[1:])
+    versus = ", ".join(f"{label} {iqm[label][0]:.1f}" for label in labels[1:])
+    figures = f"({CONSTRAINED} {iqm[CONSTRAINED][0]:.1f}; {versus})"
+    done = min(n_seeds.get(label, 0) for label in labels)
+    if done < seeds:
+        so_far = "ahead of both" if ahead else "not ahead of both"
+        return ["", f"{title}: not decided, {done} of {seeds} seeds finished; so far {so_far} {figures}."]
+    return ["", f"{title}: {'met' if ahead else 'not met'} {figures}."]
 
 
 if __name__ == "__main__":

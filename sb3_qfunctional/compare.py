@@ -594,8 +594,14 @@ def draw_curves(axis: Any, curves: dict[str, tuple[np.ndarray, np.ndarray]], col
     for label, (timesteps, returns) in curves.items():  # returns: [n_seeds, n_evals]
         mean = returns.mean(axis=0)
         stderr = returns.std(axis=0, ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else np.zeros_like(mean)
-        (line,) = axis.plot(timesteps, mean, label=f"{label} ({len(returns)} seeds)", color=(colors or {}).get(label))
-        axis.fill_between(timesteps, mean - stderr, mean + stderr, alpha=0.25, color=line.get_color())
+        marker = "o" if len(timesteps) == 1 else None  # a single evaluation (a rebuilt run) is a point, not a line
+        (line,) = axis.plot(
+            timesteps, mean, label=f"{label} ({len(returns)} seeds)", color=(colors or {}).get(label), marker=marker
+        )
+        if len(timesteps) == 1:
+            axis.errorbar(timesteps, mean, yerr=stderr, color=line.get_color(), capsize=3)
+        else:
+            axis.fill_between(timesteps, mean - stderr, mean + stderr, alpha=0.25, color=line.get_color())
     axis.set_xlabel("environment steps")
     axis.set_ylabel("deterministic evaluation return")
     axis.legend(fontsize=8)

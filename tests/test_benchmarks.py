@@ -385,6 +385,19 @@ def test_constrained_smoke_reports_the_infeasible_actions_each_algorithm_sent(tm
     assert "| qfunctional_td3_constrained | 0.0000 | 0.0000 |" in text and "not decided, runs missing" in text
 
 
+def test_the_constrained_target_is_decided_only_with_every_seed():
+    from benchmarks import constrained
+
+    iqm = {constrained.CONSTRAINED: (1000.0, 900.0, 1100.0), "td3": (450.0, 0, 0), "sac": (340.0, 0, 0)}
+    one_seed = {label: 1 for label in iqm}
+    (line,) = [text for text in constrained.target_lines(iqm, one_seed, 3) if text]
+    assert "not decided, 1 of 3 seeds finished; so far ahead of both" in line and "td3 450.0" in line
+    (line,) = [text for text in constrained.target_lines(iqm, {**one_seed, constrained.CONSTRAINED: 3}, 1) if text]
+    assert line.endswith(": met (qfunctional_td3_constrained 1000.0; td3 450.0, sac 340.0).")
+    behind = {**iqm, "sac": (2000.0, 0, 0)}
+    assert "not met" in constrained.target_lines(behind, one_seed, 1)[-1]
+    assert "runs missing" in constrained.target_lines({"td3": iqm["td3"]}, {"td3": 1}, 1)[-1]
+
 def test_a_run_s_settings_hash_only_the_yaml_entry_it_trains_with(tmp_path):
     yaml_file = tmp_path / "td3.yml"
     yaml_file.write_text("Hopper-v5:\n  n_timesteps: 1000\n  policy: 'MlpPolicy'\nWalker2d-v5:\n  n_timesteps: 10\n")
