@@ -120,11 +120,16 @@ class Run:
     def finished(self) -> bool:
         return self.returncode == 0
 
+    @property
+    def env_id(self) -> str:
+        """The env of the run's command (``""`` while it has none)."""
+        return self.command[self.command.index("--env") + 1] if "--env" in self.command[:-1] else ""
+
     def checkpoint(self) -> Checkpoint | None:
         """The newest complete checkpoint in the run's newest zoo folder (the one its command resumes), if any."""
         try:
-            return find_checkpoint(self._zoo_folder(self.command[self.command.index("--env") + 1]))
-        except (FileNotFoundError, ValueError):  # no zoo folder yet, or no command
+            return find_checkpoint(self._zoo_folder(self.env_id))
+        except (FileNotFoundError, ValueError):  # no zoo folder yet (or no command)
             return None
 
     def _zoo_folder(self, env_id: str) -> Path:
@@ -219,10 +224,9 @@ class Run:
         """
         if self.archive is None:
             return
-        env_id = self.command[self.command.index("--env") + 1]
         self.archive.parent.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{self.archive.name}.", dir=self.archive.parent))
-        shutil.copyfile(self._zoo_folder(env_id) / "evaluations.npz", staging / "evaluations.npz")
+        shutil.copyfile(self._zoo_folder(self.env_id) / "evaluations.npz", staging / "evaluations.npz")
         record = {**record, "command": portable(self.command)}
         (staging / "run.json").write_text(json.dumps(record, indent=1) + "\n")
         if self.archive.exists():  # the same command and settings trained again (--rerun): the new run replaces it
@@ -241,8 +245,7 @@ class Run:
         """
         from sb3_qfunctional import __version__
 
-        env_id = self.command[self.command.index("--env") + 1] if "--env" in self.command[:-1] else ""
-        return {"yaml_entry_sha256": yaml_entry_digest(self.variant.yaml_file(), env_id), "sb3_qfunctional": __version__}
+        return {"yaml_entry_sha256": yaml_entry_digest(self.variant.yaml_file(), self.env_id), "sb3_qfunctional": __version__}
 
 
 def yaml_entry_digest(yaml_file: Path, env_id: str) -> str:
@@ -594,11 +597,12 @@ def draw_curves(axis: Any, curves: dict[str, tuple[np.ndarray, np.ndarray]], col
     for label, (timesteps, returns) in curves.items():  # returns: [n_seeds, n_evals]
         mean = returns.mean(axis=0)
         stderr = returns.std(axis=0, ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else np.zeros_like(mean)
-        marker = "o" if len(timesteps) == 1 else None  # a single evaluation (a rebuilt run) is a point, not a line
+        single = len(timesteps) == 1  # a single evaluation (a rebuilt run) is a point, not a line
         (line,) = axis.plot(
-            timesteps, mean, label=f"{label} ({len(returns)} seeds)", color=(colors or {}).get(label), marker=marker
+            timesteps, mean, label=f"{label} ({len(returns)} seeds)", color=(colors or {}).get(label),
+            marker="o" if single else None,
         )
-        if len(timesteps) == 1:
+        if single:
             axis.errorbar(timesteps, mean, yerr=stderr, color=line.get_color(), capsize=3)
         else:
             axis.fill_between(timesteps, mean - stderr, mean + stderr, alpha=0.25, color=line.get_color())
