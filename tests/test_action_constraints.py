@@ -99,6 +99,34 @@ def test_the_power_limit_reads_the_joint_velocities_from_the_observation():
     assert mask.tolist() == [[True, True], [True, False]]  # 6 <= 20, 30 > 20 at the fast state; all fine at rest
 
 
+def test_a_batch_and_a_single_action_get_the_same_answer_on_the_boundary():
+    # The algorithms mask thousands of actions at once and the env's wrapper checks one: the two must agree, or an
+    # action the algorithm thinks feasible is zeroed by the env. With float32 matrix products, 547 of these Hopper
+    # actions and 8451 of these power-limit actions flipped between the two.
+    generator = th.Generator().manual_seed(0)
+    union = HypersphereUnion.q3c(gym.spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32), volume_multiplier=1.25)
+    centers = th.as_tensor(union.centers, dtype=th.float64)
+    chosen = th.randint(0, len(centers), (5000,), generator=generator)
+    directions = th.randn(5000, 3, generator=generator, dtype=th.float64)
+    directions /= directions.norm(dim=1, keepdim=True)
+    offsets = 1 + (th.rand(5000, 1, generator=generator, dtype=th.float64) - 0.5) * 2e-6  # within 1e-6 of the radius
+    actions = ((centers[chosen] + directions * union.radius * offsets) * 2 - 1).float()
+    actions = actions[(actions.abs() <= 1).all(dim=1)]
+    single = th.stack([union(action.unsqueeze(0), None)[0] for action in actions])
+    assert 0 < single.sum() < len(actions)  # both sides of the boundary are there
+    assert th.equal(union(actions, None), single)
+
+    limit = PowerLimit(list(range(11, 17)), max_power=20.0)
+    observations = th.randn(20, 17, generator=generator) * 10
+    candidates = th.rand(500, 6, generator=generator) * 2 - 1
+    for observation in observations:  # candidates scaled onto this state's boundary
+        power = observation[11:17].abs() @ candidates.abs().T  # [K]
+        on_boundary = (candidates * (20.0 / power).unsqueeze(1)).clamp(-1, 1)
+        batched = limit(on_boundary, observation.unsqueeze(0))[0]
+        single = th.stack([limit(action.unsqueeze(0), observation.unsqueeze(0))[0, 0] for action in on_boundary])
+        assert th.equal(batched, single)
+
+
 def test_zero_outside_the_bounds_becomes_the_nearest_feasible_bound():
     env = ActionConstraintWrapper(QuadraticBandit(low=0.2, high=1.0), positive_first)  # zero is below the bounds
     env.reset()

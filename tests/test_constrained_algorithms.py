@@ -12,6 +12,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
 from sb3_qfunctional.common import action_constraints
+from sb3_qfunctional.common.policies import QFunctionalPolicy
 from sb3_qfunctional.common.selection import boltzmann_entropy, soft_value, top_n_mean
 from sb3_qfunctional.envs import ActionConstraintWrapper, HypersphereUnion
 from tests.envs import QuadraticBandit
@@ -175,6 +176,20 @@ def test_save_load_keeps_the_constraint_and_predict_respects_it(tmp_path, constr
     policy_file = tmp_path / "policy.pth"
     model.policy.save(policy_file)
     assert type(type(model.policy).load(policy_file).action_constraint) is type(model.action_constraint)
+
+
+def test_a_lambda_constraint_is_saved_with_the_model_and_with_the_policy_alone(tmp_path):
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint=lambda actions, _: actions[:, 0] <= 0, **SMALL)
+    model.learn(80)
+    model.save(tmp_path / "model")
+    model.policy.save(tmp_path / "policy.pth")  # plain pickle (SB3's BasePolicy.save) refuses a lambda
+    policies = [QFunctionalTD3.load(tmp_path / "model").policy, QFunctionalPolicy.load(tmp_path / "policy.pth")]
+    observations = np.stack([model.observation_space.sample() for _ in range(32)])
+    for policy in policies:
+        assert policy.action_constraint(th.tensor([[-1.0], [1.0]]), None).tolist() == [True, False]
+        for deterministic in (True, False):
+            actions, _ = policy.predict(observations, deterministic=deterministic)
+            assert (actions <= 0).all()
 
 
 def test_the_constraint_comes_from_the_env_unless_set_or_turned_off():

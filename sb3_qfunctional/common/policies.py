@@ -682,6 +682,18 @@ class QFunctionalPolicy(BasePolicy):
         )
         return data
 
+    def save(self, path: str) -> None:
+        """
+        Save the policy alone, as SB3's ``BasePolicy.save`` does, but with cloudpickle, as SB3's ``model.save`` uses:
+        an ``action_constraint`` given as a lambda or a closure is saved with it (plain pickle refuses those).
+        ``QFunctionalPolicy.load`` reads the file back.
+        """
+        import cloudpickle
+
+        th.save(
+            {"state_dict": self.state_dict(), "data": self._get_constructor_parameters()}, path, pickle_module=cloudpickle
+        )
+
     def set_training_mode(self, mode: bool) -> None:
         """
         Put the online network in training or evaluation mode (affects batch norm and dropout).

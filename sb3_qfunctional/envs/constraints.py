@@ -134,6 +134,18 @@ class ActionConstraintWrapper(gym.Wrapper):
         return float(control_cost(commanded)) - float(control_cost(sent))
 
 
+def exact_dtype(device: th.device) -> th.dtype:
+    """
+    The dtype in which the reference constraints decide feasibility: float64 (float32 on MPS, which has none).
+
+    The algorithms ask about thousands of actions at once and the env's wrapper about one, and a float32 matrix
+    product rounds differently for different batch shapes: an action within about 1e-6 of the boundary could pass
+    the algorithm's mask and then be refused by the env. Products of float32 values are exact in float64, so the two
+    answers agree (tested on actions placed on the boundary).
+    """
+    return th.float32 if device.type == "mps" else th.float64
+
+
 def unit_ball_volume(dim: int) -> float:
     """The volume of the unit ball in ``dim`` dimensions, ``pi^(d/2) / Gamma(d/2 + 1)``."""
     return math.pi ** (dim / 2) / math.gamma(dim / 2 + 1)
@@ -170,11 +182,14 @@ class HypersphereUnion:
         return cls(action_space.low, action_space.high, centers, radius)
 
     def __call__(self, actions: th.Tensor, observations: Any = None) -> th.Tensor:
-        low = th.as_tensor(self.low, device=actions.device, dtype=actions.dtype)
-        high = th.as_tensor(self.high, device=actions.device, dtype=actions.dtype)
-        centers = th.as_tensor(self.centers, device=actions.device, dtype=actions.dtype)
-        normalised = (actions - low) / (high - low)  # [K, d]
-        return (th.cdist(normalised, centers) < self.radius).any(dim=1)  # [K]
+        dtype = exact_dtype(actions.device)
+        low = th.as_tensor(self.low, device=actions.device, dtype=dtype)
+        high = th.as_tensor(self.high, device=actions.device, dtype=dtype)
+        centers = th.as_tensor(self.centers, device=actions.device, dtype=dtype)
+        normalised = (actions.to(dtype) - low) / (high - low)  # [K, d]
+        # Pairwise differences, not cdist's matrix-product form, whose rounding depends on the batch's shape.
+        distances = th.cdist(normalised, centers, compute_mode="donot_use_mm_for_euclid_dist")  # [K, n_spheres]
+        return (distances < self.radius).any(dim=1)  # [K]
 
 
 class PowerLimit:
@@ -189,5 +204,6 @@ class PowerLimit:
         self.max_power = float(max_power)
 
     def __call__(self, actions: th.Tensor, observations: th.Tensor) -> th.Tensor:
-        velocities = observations[:, self.velocity_indices].to(actions.dtype).abs()  # [B, d]
-        return velocities @ actions.abs().T <= self.max_power  # [B, K]
+        dtype = exact_dtype(actions.device)
+        velocities = observations[:, self.velocity_indices].to(dtype).abs()  # [B, d]
+        return velocities @ actions.to(dtype).abs().T <= self.max_power  # [B, K]
