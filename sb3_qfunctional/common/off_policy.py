@@ -10,6 +10,7 @@ import io
 import math
 import pathlib
 import warnings
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
@@ -20,7 +21,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import get_parameters_by_name, obs_as_tensor, polyak_update
 
 from sb3_qfunctional.common.action_constraints import (
@@ -189,6 +190,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ``MAX_NOISE_REDRAWS`` times, then left out), the action optimizer (an infeasible refinement is rejected) and
         ``predict``; the targets bootstrap from the next states' feasible candidates only. Saved with the model
         (SB3 saves callables with cloudpickle).
+    :param compile_update: ``False`` (default) or ``True``: compile the TD loss of an update (both coefficient
+        networks' forward passes, the target GEMM and its reduction, the loss, and through AOTAutograd its backward)
+        with ``torch.compile``. The first update then takes several seconds to compile (and the first after a
+        change of batch size recompiles), so it pays off only in long runs (what it saves is measured in
+        ``benchmarks/results/throughput.md``). On the CPU, torch's compiler needs a C++ compiler.
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
         If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
@@ -237,6 +243,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         action_optimizer: str | None = None,
         action_optimizer_kwargs: dict[str, Any] | None = None,
         action_constraint: Any = AUTO,
+        compile_update: bool = False,
         replay_buffer_class: type[ReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
@@ -257,6 +264,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         parse_ent_coef(ent_coef)
         check_target_entropy(target_entropy)
         self.target_network = check_bool("target_network", target_network)
+        self.compile_update = check_bool("compile_update", compile_update)
         optimizer = make_action_optimizer(action_optimizer, action_optimizer_kwargs)
         if optimizer is not None and ent_coef is not None:
             raise ValueError(
@@ -384,6 +392,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
             shape = cast(tuple[int, ...], self.action_space.shape)
             self.action_noise = NormalActionNoise(mean=np.zeros(shape), sigma=np.full(shape, self.exploration_noise))
         self._create_aliases()
+        self._critic_loss_function = self._compiled_critic_loss() if self.compile_update else self._critic_loss
         # Listed once, instead of walking the modules for .parameters() on every update (empty: no target network).
         self._polyak_params, self._polyak_target_params = [], []
         self.batch_norm_stats, self.batch_norm_stats_target = [], []
@@ -508,20 +517,12 @@ class BaseQFunctional(OffPolicyAlgorithm):
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
             temperature = self._current_temperature()
 
-            coefficients, next_coefficients = self._coefficients(replay_data.observations, replay_data.next_observations)
-            with th.no_grad():
-                next_observations = self.policy.constraint_observations(replay_data.next_observations)
-                terminal = replay_data.dones.squeeze(1) > 0
-                next_values = self._next_state_values(
-                    next_coefficients, temperature, next_observations, feasible_counts, terminal
-                )  # [B]
-                next_values = next_values.unsqueeze(1)  # [B, 1]
-                target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values  # [B, 1]
-
-            action_features = self.policy.basis(replay_data.actions)  # [B, F]
-            current_q_values = self.policy.evaluate_paired(coefficients, action_features)  # [n_critics, B]
-            # Sum over critics of each critic's MSE, as SB3's TD3 does.
-            loss = ((current_q_values - target_q_values.T) ** 2).mean(dim=1).sum()
+            # Drawn here, outside the (optionally compiled) loss: the draw reads a random offset on the host.
+            candidates = self.policy.sample_candidates(self.n_bootstrap_samples)  # [K, d], [K, F]
+            next_observations = self.policy.constraint_observations(replay_data.next_observations)
+            loss, coefficients, current_q_values, target_q_values = self._critic_loss_function(
+                replay_data, discounts, temperature, candidates, next_observations, feasible_counts
+            )
 
             self.policy.optimizer.zero_grad()
             loss.backward()
@@ -573,6 +574,57 @@ class BaseQFunctional(OffPolicyAlgorithm):
         if ent_coef_losses:
             self.logger.record("train/ent_coef_loss", th.stack(ent_coef_losses).mean().item())
 
+    def _critic_loss(
+        self,
+        replay_data: ReplayBufferSamples,
+        discounts: th.Tensor | float,
+        temperature: th.Tensor | None,
+        candidates: tuple[th.Tensor, th.Tensor],
+        next_observations: PyTorchObs | None,
+        feasible_counts: list[th.Tensor],
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """
+        The TD loss of one batch: the coefficients at its states and next states, the bootstrapped targets from the
+        shared candidates, and the sum over critics of each critic's mean squared error (as SB3's TD3). With
+        ``compile_update=True`` this is the function ``torch.compile`` compiles.
+
+        :param discounts: ``gamma``, or ``[B, 1]`` for n-step returns
+        :param candidates: the shared bootstrap candidates and their features, ``[K, d]`` and ``[K, F]``
+        :param next_observations: the next states in the env's units, for a state-dependent constraint
+        :param feasible_counts: receives each next state's number of feasible candidates (masked draws only)
+        :return: the loss, the coefficients ``[n_critics, B, F]`` (differentiable), the current Q-values
+            ``[n_critics, B]`` and the targets ``[B, 1]``
+        """
+        coefficients, next_coefficients = self._coefficients(replay_data.observations, replay_data.next_observations)
+        with th.no_grad():
+            terminal = replay_data.dones.squeeze(1) > 0
+            next_values = self._next_state_values(
+                next_coefficients, temperature, next_observations, feasible_counts, terminal, candidates
+            )  # [B]
+            next_values = next_values.unsqueeze(1)  # [B, 1]
+            target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values  # [B, 1]
+
+        action_features = self.policy.basis(replay_data.actions)  # [B, F]
+        current_q_values = self.policy.evaluate_paired(coefficients, action_features)  # [n_critics, B]
+        loss = ((current_q_values - target_q_values.T) ** 2).mean(dim=1).sum()
+        return loss, coefficients, current_q_values, target_q_values
+
+    def _compiled_critic_loss(self) -> Callable[..., tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]]:
+        """``_critic_loss`` compiled with ``torch.compile``; a compiler failure names the option that caused it."""
+        compiled = th.compile(self._critic_loss)
+
+        def critic_loss(*args: Any) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+            try:
+                return compiled(*args)
+            except th._dynamo.exc.BackendCompilerFailed as error:
+                raise RuntimeError(
+                    f"compile_update=True: torch.compile could not compile the update ({type(error).__name__}: "
+                    f"{str(error).splitlines()[0] if str(error) else ''}). On the CPU it needs a working C++ compiler "
+                    "(see torch._inductor.config.cpp.cxx); set compile_update=False to train without it."
+                ) from error
+
+        return critic_loss
+
     def _coefficients(self, observations: PyTorchObs, next_observations: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """
         The coefficients at the batch's states (differentiable) and at its next states (not).
@@ -598,6 +650,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         next_observations: PyTorchObs | None = None,
         feasible_counts: list[th.Tensor] | None = None,
         terminal: th.Tensor | None = None,
+        candidates: tuple[th.Tensor, th.Tensor] | None = None,
     ) -> th.Tensor:
         """
         The bootstrapped value of each next state from ``n_bootstrap_samples`` shared candidates, and, when the action
@@ -610,17 +663,19 @@ class BaseQFunctional(OffPolicyAlgorithm):
             (masked draws only), for the log
         :param terminal: ``[B]`` bool, the terminal next states: their value is not used, and a constraint that admits
             no action there is no error
+        :param candidates: the shared candidates and their features (``None``: ``n_bootstrap_samples`` drawn here)
         :return: ``[B]``
         """
         # One candidate set shared by the whole batch: target Q is one GEMM [n_critics, B, F] @ [F, K].
-        candidates, candidate_features = self.policy.sample_candidates(self.n_bootstrap_samples)  # [K, d], [K, F]
+        drawn = self.policy.sample_candidates(self.n_bootstrap_samples) if candidates is None else candidates
+        actions, candidate_features = drawn  # [K, d], [K, F]
         next_q_values = self.policy.evaluate_shared(next_coefficients, candidate_features)  # [n_critics, B, K]
         n_feasible = None
         if self.policy.masks_candidates:
             masked = self.policy.mask_infeasible(
-                next_coefficients, candidates, next_q_values, next_observations, "n_bootstrap_samples", exempt=terminal
+                next_coefficients, actions, next_q_values, next_observations, "n_bootstrap_samples", exempt=terminal
             )  # -inf where infeasible: [n_critics, B, K'], [K', d], [B]
-            next_q_values, candidates, n_feasible = masked.q_values, masked.candidates, masked.n_feasible
+            next_q_values, actions, n_feasible = masked.q_values, masked.candidates, masked.n_feasible
             if feasible_counts is not None:
                 feasible_counts.append(n_feasible)
         optimizer = self.policy.action_optimizer
@@ -628,7 +683,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
             # Refined for the mean of the critics (the Q of their mean coefficients), as acting is
             mean_coefficients = next_coefficients.mean(dim=0)  # [B, F]
             mean_q_values = next_q_values.mean(dim=0)  # [B, K'], the Q of the mean coefficients
-            refined, _ = optimizer.refine(mean_coefficients, self.policy.basis, candidates, mean_q_values)  # [B, d]
+            refined, _ = optimizer.refine(mean_coefficients, self.policy.basis, actions, mean_q_values)  # [B, d]
             refined_q_values = self.policy.evaluate_paired(next_coefficients, self.policy.basis(refined))  # [n_critics, B]
             if self.policy.constraint is not None:  # an infeasible refinement does not count
                 feasible = self.policy.constraint.paired(refined, next_observations)  # [B]
@@ -735,6 +790,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
             "batch_norm_stats",
             "batch_norm_stats_target",
             "_warned_normalized_constraint",
+            "_critic_loss_function",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
