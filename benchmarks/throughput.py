@@ -9,7 +9,9 @@ Writes ``benchmarks/results/throughput.md``.
 
 import argparse
 import functools
+import os
 import statistics
+import tempfile
 import time
 from pathlib import Path
 from collections.abc import Callable
@@ -28,6 +30,8 @@ def make_model(name: str, env_id: str, learning_starts: int, seed: int) -> Any:
     common: dict[str, Any] = dict(batch_size=512, buffer_size=100_000, learning_starts=learning_starts, seed=seed)
     if name == "QFunctionalTD3":
         return QFunctionalTD3("QFPolicy", env_id, **common)
+    if name == "QFunctionalTD3 (compile_update)":
+        return QFunctionalTD3("QFPolicy", env_id, compile_update=True, **common)
     if name == "QFunctional":
         return QFunctional("QFPolicy", env_id, **common)
     if name.startswith("TD3"):
@@ -54,6 +58,18 @@ def time_per_call(function: Callable[[], Any], n_calls: int) -> float:
     return (time.perf_counter() - start) / n_calls * 1000
 
 
+def interleaved_ms_per_call(functions: dict[str, Callable[[], Any]], n_blocks: int, calls_per_block: int) -> dict[str, float]:
+    """
+    Milliseconds per call of each function: the median over ``n_blocks`` blocks of ``calls_per_block`` calls, the
+    functions taking turns block by block, so that a slow spell of the machine falls on all of them alike.
+    """
+    blocks: dict[str, list[float]] = {name: [] for name in functions}
+    for _ in range(n_blocks):
+        for name, function in functions.items():
+            blocks[name].append(time_per_call(function, calls_per_block))
+    return {name: statistics.median(values) for name, values in blocks.items()}
+
+
 def profile_update(model: Any, n_updates: int = 50, n_rows: int = 10) -> str:
     """A markdown table of the operators that take the most time in ``model.train``."""
     from torch.profiler import ProfilerActivity, profile
@@ -75,20 +91,35 @@ def profile_update(model: Any, n_updates: int = 50, n_rows: int = 10) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Hopper-v5")
-    parser.add_argument("--algos", nargs="+", default=["QFunctionalTD3", "TD3", "TD3 (fused Adam)", "QFunctional"])
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        default=["QFunctionalTD3", "QFunctionalTD3 (compile_update)", "TD3", "TD3 (fused Adam)", "QFunctional"],
+        choices=["QFunctionalTD3", "QFunctionalTD3 (compile_update)", "TD3", "TD3 (fused Adam)", "QFunctional"],
+    )
     parser.add_argument("--rounds", type=int, default=5, help="timed rounds per algorithm, interleaved")
     parser.add_argument("--steps", type=int, default=3000, help="environment steps per timed round")
     parser.add_argument("--warmup", type=int, default=500, help="training steps before the first timed round")
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results" / "throughput.md")
+    parser.add_argument(
+        "--compile-cache",
+        type=Path,
+        default=None,
+        help="torch.compile's cache folder (TORCHINDUCTOR_CACHE_DIR); default: a fresh one, so that the warm-up "
+        "of compile_update includes a cold compilation",
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(args.compile_cache or tempfile.mkdtemp(prefix="inductor-"))
 
-    models = {}
+    models, warmup_s = {}, {}
     for name in args.algos:
         model = make_model(name, args.env, args.learning_starts, seed=0)
-        model.learn(args.learning_starts + args.warmup)
+        start = time.perf_counter()
+        model.learn(args.learning_starts + args.warmup)  # with compile_update, this includes the compilation
+        warmup_s[name] = time.perf_counter() - start
         models[name] = model
     rates: dict[str, list[float]] = {name: [] for name in args.algos}
     for round_index in range(args.rounds):
@@ -99,11 +130,14 @@ def main() -> None:
             print(f"round {round_index}: {name}: {rates[name][-1]:.1f} steps/s", flush=True)
 
     # Where the time goes: one gradient update and one acting step, timed alone, for each configuration.
-    update_ms, act_ms = {}, {}
-    for name, model in models.items():
-        update_ms[name] = time_per_call(functools.partial(model.train, 1, 512), 200)
-        obs = model.env.reset()
-        act_ms[name] = time_per_call(functools.partial(model.predict, obs), 1000)
+    updates: dict[str, Callable[[], Any]] = {
+        name: functools.partial(model.train, 1, 512) for name, model in models.items()
+    }
+    update_ms = interleaved_ms_per_call(updates, n_blocks=10, calls_per_block=20)
+    predicts: dict[str, Callable[[], Any]] = {
+        name: functools.partial(model.predict, model.env.reset()) for name, model in models.items()
+    }
+    act_ms = interleaved_ms_per_call(predicts, n_blocks=10, calls_per_block=100)
     op_table = profile_update(models["QFunctionalTD3"]) if "QFunctionalTD3" in models else ""
 
     baseline = statistics.median(rates["TD3"]) if "TD3" in rates else None
@@ -119,21 +153,24 @@ def main() -> None:
         "were run, interleaving the algorithms. TD3 uses the paper's Table 3 settings (lr 1e-3, N(0, 0.1) noise, "
         "SB3 defaults otherwise); the Q-functionals use Table 2 (rank-3 Legendre, 1000 samples).",
         "",
-        "| algorithm | steps/s per round | median steps/s | vs TD3 | ms per update | ms per predict |",
-        "|---|---|---|---|---|---|",
+        "| algorithm | steps/s per round | median steps/s | vs TD3 | ms per update | ms per predict | warm-up s |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, values in rates.items():
         median = statistics.median(values)
         ratio = f"{median / baseline:.2f}x" if baseline else "-"
         lines.append(
             f"| {name} | {', '.join(f'{v:.1f}' for v in values)} | {median:.1f} | {ratio} "
-            f"| {update_ms[name]:.2f} | {act_ms[name]:.3f} |"
+            f"| {update_ms[name]:.2f} | {act_ms[name]:.3f} | {warmup_s[name]:.1f} |"
         )
     lines += [
         "",
-        "'ms per update' is one `train(1, 512)` call (200 calls after the rounds), 'ms per predict' one `predict` of "
-        "a single observation (1000 calls); the rest of an environment step is the simulator, the replay buffer and "
-        "SB3's collection loop.",
+        "'ms per update' is one `train(1, 512)` call, 'ms per predict' one `predict` of a single observation, timed "
+        "after the rounds: the median of 10 blocks of 20 (100) calls, the algorithms taking turns block by block. "
+        "The rest of an environment step is the simulator, the replay buffer and "
+        "SB3's collection loop. 'warm-up s' is the wall clock of the untimed warm-up (the random steps and the first "
+        "training steps); with `compile_update=True` it includes torch.compile's compilation of the update "
+        f"(cache: {'`' + str(args.compile_cache) + '`' if args.compile_cache else 'a fresh, empty folder'}).",
     ]
     if op_table:
         title = "Top operators of one QFunctionalTD3 update (torch.profiler, self CPU time over 50 updates):"
