@@ -21,7 +21,7 @@ import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.noise import NormalActionNoise
 
-from sb3_qfunctional.reporting import command_line, machine_description
+from sb3_qfunctional.reporting import command_line, machine_description, write_report
 from sb3_qfunctional import QFunctional, QFunctionalTD3
 
 
@@ -176,8 +176,7 @@ def main() -> None:
         title = "Top operators of one QFunctionalTD3 update (torch.profiler, self CPU time over 50 updates):"
         lines += ["", title, "", op_table]
     args.output.parent.mkdir(parents=True, exist_ok=True)
-    args.output.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_report(args.output, lines)  # keeps the report's hand-written notes
 
 
 if __name__ == "__main__":
