@@ -31,18 +31,22 @@ SETTINGS = {
 }
 
 
-def build(algo, settings, compile_update):
+def build(algo, settings, compile_update, seed=0):
     kwargs = {**FAST, "policy_kwargs": POLICY, **settings}
-    return algo("QFPolicy", QuadraticBandit(), seed=0, compile_update=compile_update, **kwargs)
+    return algo("QFPolicy", QuadraticBandit(), seed=seed, compile_update=compile_update, **kwargs)
 
 
 @pytest.mark.parametrize("name", list(SETTINGS))
 def test_a_compiled_update_computes_the_eager_loss_and_gradients(name):
     algo, settings = SETTINGS[name]
-    model = build(algo, settings, compile_update=True)
+    th._dynamo.reset()  # nothing compiled by an earlier test in this process is reused
     compiled_before = counters["stats"]["unique_graphs"]
-    model.learn(100)  # 50 updates through the compiled loss
+    first = build(algo, settings, compile_update=True)
+    first.learn(100)  # 50 updates through the compiled loss
     assert counters["stats"]["unique_graphs"] > compiled_before  # it did compile
+    # A second model of the same shape reuses the compiled graph, which must read this model's own parameters.
+    model = build(algo, settings, compile_update=True, seed=1)
+    model.learn(100)
     assert model._critic_loss_function != model._critic_loss
     # One batch, through the eager and the compiled loss from the same state. (Comparing the weights after several
     # Adam steps would not do: Adam's step is about lr wherever a gradient is near zero, whatever its rounding.)
