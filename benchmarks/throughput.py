@@ -107,12 +107,18 @@ def main() -> None:
         "--compile-cache",
         type=Path,
         default=None,
-        help="torch.compile's cache folder (TORCHINDUCTOR_CACHE_DIR); default: a fresh one, so that the warm-up "
-        "of compile_update includes a cold compilation",
+        help="torch.compile's cache folder (TORCHINDUCTOR_CACHE_DIR, which this sets); default: a fresh temporary "
+        "one, removed at the end, so that the warm-up of compile_update includes a cold compilation",
     )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(args.compile_cache or tempfile.mkdtemp(prefix="inductor-"))
+    with tempfile.TemporaryDirectory(prefix="inductor-") as fresh_cache:
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(args.compile_cache or fresh_cache)
+        measure(args)
+
+
+def measure(args: argparse.Namespace) -> None:
+    """Train, time and profile the configurations, and write the report."""
 
     models, warmup_s = {}, {}
     for name in args.algos:

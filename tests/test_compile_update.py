@@ -4,20 +4,22 @@ import copy
 import json
 import zipfile
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 from torch._dynamo.utils import counters
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
+from sb3_qfunctional.common.off_policy import compiled_critic_loss
 from tests.envs import QuadraticBandit
 
 FAST = dict(learning_starts=50, batch_size=32, buffer_size=2000, n_action_samples=200, n_bootstrap_samples=200)
 POLICY = dict(net_arch=[32, 32], bank_size=5000)
 
 
-def velocity_limit(actions, observations):
-    """A state-dependent constraint ([B, K]): |a_0| <= 0.5 + |s_0| (masked candidates, hence graph breaks)."""
+def torque_limit(actions, observations):
+    """A state-dependent constraint ([B, K]) on Pendulum: |torque| <= 0.5 + |cos(angle)| (masked candidates)."""
     return actions[:, 0].abs().unsqueeze(0) <= 0.5 + observations[:, :1].abs()
 
 
@@ -27,13 +29,32 @@ SETTINGS = {
     "soft, learned temperature": (QFunctionalTD3, dict(ent_coef="auto")),
     "CrossQ critic": (QFunctionalTD3, dict(target_network=False, policy_kwargs=dict(POLICY, normalization="batch_renorm"))),
     "n-step returns": (QFunctionalTD3, dict(n_steps=3)),
-    "state-dependent constraint": (QFunctional, dict(action_constraint=velocity_limit)),
+    "state-dependent constraint": (QFunctional, dict(action_constraint=torque_limit)),
 }
 
 
-def build(algo, settings, compile_update, seed=0):
+def build(algo, settings, compile_update, seed=0, env="Pendulum-v1"):
+    # Pendulum never terminates (its time limit is a truncation), so the targets bootstrap from the next states.
     kwargs = {**FAST, "policy_kwargs": POLICY, **settings}
-    return algo("QFPolicy", QuadraticBandit(), seed=seed, compile_update=compile_update, **kwargs)
+    return algo("QFPolicy", env, seed=seed, compile_update=compile_update, **kwargs)
+
+
+def critic_loss_results(model, function):
+    """Loss, current Q-values, targets, gradients and feasible counts of one batch through ``function``."""
+    model.policy.set_training_mode(True)
+    th.manual_seed(1)
+    np.random.seed(1)  # the replay buffer samples with numpy
+    replay_data = model.replay_buffer.sample(32)
+    discounts = replay_data.discounts if replay_data.discounts is not None else model.gamma
+    candidates = model.policy.sample_candidates(model.n_bootstrap_samples)
+    next_observations = model.policy.constraint_observations(replay_data.next_observations)
+    model.policy.optimizer.zero_grad()
+    loss, _, current, target, counts = function(
+        replay_data, discounts, model._current_temperature(), candidates, next_observations
+    )
+    loss.backward()
+    gradients = [parameter.grad.clone() for parameter in model.q_net.parameters() if parameter.grad is not None]
+    return loss.detach(), current.detach(), target, gradients, counts, replay_data.dones
 
 
 @pytest.mark.parametrize("name", list(SETTINGS))
@@ -43,33 +64,19 @@ def test_a_compiled_update_computes_the_eager_loss_and_gradients(name):
     compiled_before = counters["stats"]["unique_graphs"]
     first = build(algo, settings, compile_update=True)
     first.learn(100)  # 50 updates through the compiled loss
-    assert counters["stats"]["unique_graphs"] > compiled_before  # it did compile
-    # A second model of the same shape reuses the compiled graph, which must read this model's own parameters.
+    compiled_after_first = counters["stats"]["unique_graphs"]
+    assert compiled_after_first > compiled_before  # it did compile
+    # A second model of the same shape reuses the compiled graphs, which must read this model's own parameters.
     model = build(algo, settings, compile_update=True, seed=1)
     model.learn(100)
-    assert model._critic_loss_function != model._critic_loss
+    assert counters["stats"]["unique_graphs"] == compiled_after_first  # reused, not recompiled (nor per update)
     # One batch, through the eager and the compiled loss from the same state. (Comparing the weights after several
     # Adam steps would not do: Adam's step is about lr wherever a gradient is near zero, whatever its rounding.)
-    model.policy.set_training_mode(True)
-    th.manual_seed(1)
-    np.random.seed(1)  # the replay buffer samples with numpy
-    replay_data = model.replay_buffer.sample(32)
-    discounts = replay_data.discounts if replay_data.discounts is not None else model.gamma
-    candidates = model.policy.sample_candidates(model.n_bootstrap_samples)
-    next_observations = model.policy.constraint_observations(replay_data.next_observations)
     state = copy.deepcopy(model.policy.state_dict())  # batch renorm updates its statistics on each call
-    results = {}
-    for label, function in (("eager", model._critic_loss), ("compiled", model._critic_loss_function)):
-        model.policy.load_state_dict(state)
-        model.policy.optimizer.zero_grad()
-        feasible_counts = []
-        loss, _, current, target = function(
-            replay_data, discounts, model._current_temperature(), candidates, next_observations, feasible_counts
-        )
-        loss.backward()
-        gradients = [parameter.grad.clone() for parameter in model.q_net.parameters() if parameter.grad is not None]
-        results[label] = (loss.detach(), current.detach(), target, gradients, feasible_counts)
-    eager, compiled = results["eager"], results["compiled"]
+    eager = critic_loss_results(model, model._critic_loss)
+    model.policy.load_state_dict(state)
+    compiled = critic_loss_results(model, lambda *args: compiled_critic_loss(type(model))(model, *args))
+    assert not eager[5].any()  # no terminal next state: every target bootstraps
     # Float32 rounding only: the compiler fuses reductions (batch renorm's variance) in another order.
     for index, what in enumerate(["loss", "current Q-values", "targets"]):
         scale = float(eager[index].abs().max())
@@ -84,26 +91,53 @@ def test_a_compiled_update_computes_the_eager_loss_and_gradients(name):
         th.testing.assert_close(compiled_gradient, eager_gradient, rtol=1e-3, atol=1e-4 * gradient_scale)
     assert len(compiled[4]) == len(eager[4]) == (1 if "constraint" in name else 0)
     for compiled_count, eager_count in zip(compiled[4], eager[4], strict=True):
+        assert (eager_count < model.n_bootstrap_samples).any()  # the constraint did mask candidates
         th.testing.assert_close(compiled_count, eager_count)
 
 
-def test_the_option_is_saved_and_the_compiled_function_is_not(tmp_path):
+def test_several_updates_per_call_under_a_state_dependent_constraint_compile_no_more_graphs():
+    graphs = {}
+    for gradient_steps in (1, 4):
+        th._dynamo.reset()
+        before = counters["stats"]["unique_graphs"]
+        model = build(QFunctional, dict(action_constraint=torque_limit, gradient_steps=gradient_steps), compile_update=True)
+        model.learn(70)
+        graphs[gradient_steps] = counters["stats"]["unique_graphs"] - before
+    assert graphs[4] == graphs[1] > 0  # nothing is recompiled for the second, third, fourth update of a call
+
+
+def test_a_deep_copy_trains_its_own_networks():
     model = build(QFunctionalTD3, {}, compile_update=True)
+    model.learn(60)
+    twin = copy.deepcopy(model)
+    before = {key: value.clone() for key, value in model.policy.state_dict().items()}
+    twin.train(gradient_steps=3, batch_size=32)
+    after = model.policy.state_dict()
+    assert all(th.equal(before[key], after[key]) for key in before)  # the original is untouched
+    key = "q_net.coefficient_net.layers.0.weight"
+    assert not th.equal(twin.policy.state_dict()[key], before[key])  # and the copy trained its own
+
+
+def test_the_option_is_saved_and_nothing_compiled_is(tmp_path):
+    model = build(QFunctionalTD3, {}, compile_update=True, env=QuadraticBandit())
     model.learn(60)
     model.save(tmp_path / "model")
     with zipfile.ZipFile(tmp_path / "model.zip") as archive:
         data = json.loads(archive.read("data"))
-    assert data["compile_update"] is True and "_critic_loss_function" not in data
+    assert data["compile_update"] is True
     loaded = QFunctionalTD3.load(tmp_path / "model", env=QuadraticBandit())
-    assert loaded.compile_update is True and loaded._critic_loss_function != loaded._critic_loss
+    assert loaded.compile_update is True
     loaded.learn(20, reset_num_timesteps=False)
     eager = QFunctionalTD3.load(tmp_path / "model", env=QuadraticBandit(), compile_update=False)
-    assert eager._critic_loss_function == eager._critic_loss  # turned off for a continued run
+    assert eager.compile_update is False  # turned off for a continued run
 
 
-def test_compile_update_must_be_a_bool():
+def test_compile_update_must_be_a_bool(tmp_path):
     with pytest.raises(ValueError, match="compile_update must be True or False"):
         QFunctionalTD3("QFPolicy", QuadraticBandit(), compile_update="yes", **FAST)  # type: ignore[arg-type]
+    QFunctionalTD3("QFPolicy", QuadraticBandit(), **FAST).save(tmp_path / "model")
+    with pytest.raises(ValueError, match="compile_update must be True or False"):
+        QFunctionalTD3.load(tmp_path / "model", compile_update="yes")
 
 
 def test_a_missing_cpp_compiler_is_a_clear_error(tmp_path, monkeypatch):
@@ -113,9 +147,13 @@ def test_a_missing_cpp_compiler_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))  # nothing cached: it must compile
     monkeypatch.setattr(config, "fx_graph_cache", False)
     monkeypatch.setattr(config.cpp, "cxx", (str(tmp_path / "no-such-c++"),))
-    model = build(QFunctionalTD3, {}, compile_update=True)
+    model = build(QFunctionalTD3, {}, compile_update=True, env=QuadraticBandit())
     try:
         with pytest.raises(RuntimeError, match=r"compile_update=True: torch.compile could not compile.*C\+\+ compiler"):
             model.learn(60)
     finally:
         th._dynamo.reset()
+
+
+def test_pendulum_is_the_non_terminal_env_these_tests_assume():
+    assert gym.spec("Pendulum-v1").max_episode_steps == 200  # a truncation, which SB3 does not store as a done

@@ -132,6 +132,22 @@ def default_target_entropy(action_dim: int, n_action_samples: int) -> float:
     return action_dim * math.log(2.0) - 0.5 * math.log(n_action_samples)
 
 
+#: ``torch.compile`` of each algorithm class's ``_critic_loss``, made on first use (``compiled_critic_loss``).
+_COMPILED_CRITIC_LOSSES: dict[type, Callable[..., Any]] = {}
+
+
+def compiled_critic_loss(algorithm_class: type["BaseQFunctional"]) -> Callable[..., Any]:
+    """
+    The class's ``_critic_loss`` compiled with ``torch.compile``, called as ``function(model, *args)``: one per class
+    and process, shared by its models (the compiler guards on each model's settings and shapes, and reads each one's
+    own parameters), and nothing held by a model, so that saving, pickling and ``copy.deepcopy`` see no compiled
+    state.
+    """
+    if algorithm_class not in _COMPILED_CRITIC_LOSSES:
+        _COMPILED_CRITIC_LOSSES[algorithm_class] = th.compile(algorithm_class._critic_loss)
+    return _COMPILED_CRITIC_LOSSES[algorithm_class]
+
+
 class BaseQFunctional(OffPolicyAlgorithm):
     """
     Base class of the Q-functional algorithms (He, Lobel et al., AAAI 2023): value-based continuous control
@@ -192,9 +208,12 @@ class BaseQFunctional(OffPolicyAlgorithm):
         (SB3 saves callables with cloudpickle).
     :param compile_update: ``False`` (default) or ``True``: compile the TD loss of an update (both coefficient
         networks' forward passes, the target GEMM and its reduction, the loss, and through AOTAutograd its backward)
-        with ``torch.compile``. The first update then takes several seconds to compile (and the first after a
-        change of batch size recompiles), so it pays off only in long runs (what it saves is measured in
-        ``benchmarks/results/throughput.md``). On the CPU, torch's compiler needs a C++ compiler.
+        with ``torch.compile``. The first update then takes several seconds to compile; a new batch size, or another
+        model with other shapes or settings in the same process, recompiles, and after
+        ``torch._dynamo.config.recompile_limit`` (8) variants torch runs the rest eagerly, with a warning. Batch
+        renorm (which branches on a tensor) and a state-dependent constraint split the compiled graph into pieces.
+        So it can pay off only in long runs (what it saves is measured in ``benchmarks/results/throughput.md``). On
+        the CPU, torch's compiler needs a C++ compiler.
     :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
         If ``None``, it will be automatically selected.
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
@@ -392,7 +411,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
             shape = cast(tuple[int, ...], self.action_space.shape)
             self.action_noise = NormalActionNoise(mean=np.zeros(shape), sigma=np.full(shape, self.exploration_noise))
         self._create_aliases()
-        self._critic_loss_function = self._compiled_critic_loss() if self.compile_update else self._critic_loss
+        # Validated again here: load() restores the attribute (and a load(path, compile_update=...) override) directly.
+        self.compile_update = check_bool("compile_update", self.compile_update)
         # Listed once, instead of walking the modules for .parameters() on every update (empty: no target network).
         self._polyak_params, self._polyak_target_params = [], []
         self.batch_norm_stats, self.batch_norm_stats_target = [], []
@@ -520,9 +540,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
             # Drawn here, outside the (optionally compiled) loss: the draw reads a random offset on the host.
             candidates = self.policy.sample_candidates(self.n_bootstrap_samples)  # [K, d], [K, F]
             next_observations = self.policy.constraint_observations(replay_data.next_observations)
-            loss, coefficients, current_q_values, target_q_values = self._critic_loss_function(
-                replay_data, discounts, temperature, candidates, next_observations, feasible_counts
+            loss, coefficients, current_q_values, target_q_values, counts = self._run_critic_loss(
+                replay_data, discounts, temperature, candidates, next_observations
             )
+            feasible_counts.extend(counts)
 
             self.policy.optimizer.zero_grad()
             loss.backward()
@@ -581,20 +602,21 @@ class BaseQFunctional(OffPolicyAlgorithm):
         temperature: th.Tensor | None,
         candidates: tuple[th.Tensor, th.Tensor],
         next_observations: PyTorchObs | None,
-        feasible_counts: list[th.Tensor],
-    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, list[th.Tensor]]:
         """
         The TD loss of one batch: the coefficients at its states and next states, the bootstrapped targets from the
         shared candidates, and the sum over critics of each critic's mean squared error (as SB3's TD3). With
-        ``compile_update=True`` this is the function ``torch.compile`` compiles.
+        ``compile_update=True`` this is the function ``torch.compile`` compiles (see ``compiled_critic_loss``).
 
         :param discounts: ``gamma``, or ``[B, 1]`` for n-step returns
         :param candidates: the shared bootstrap candidates and their features, ``[K, d]`` and ``[K, F]``
         :param next_observations: the next states in the env's units, for a state-dependent constraint
-        :param feasible_counts: receives each next state's number of feasible candidates (masked draws only)
         :return: the loss, the coefficients ``[n_critics, B, F]`` (differentiable), the current Q-values
-            ``[n_critics, B]`` and the targets ``[B, 1]``
+            ``[n_critics, B]``, the targets ``[B, 1]``, and each next state's number of feasible candidates ``[B]``
+            (a list of one tensor for masked draws, empty otherwise). The counts are returned, not appended to a list
+            passed in: the compiler would guard on that list's length and recompile at every update.
         """
+        feasible_counts: list[th.Tensor] = []
         coefficients, next_coefficients = self._coefficients(replay_data.observations, replay_data.next_observations)
         with th.no_grad():
             terminal = replay_data.dones.squeeze(1) > 0
@@ -607,23 +629,20 @@ class BaseQFunctional(OffPolicyAlgorithm):
         action_features = self.policy.basis(replay_data.actions)  # [B, F]
         current_q_values = self.policy.evaluate_paired(coefficients, action_features)  # [n_critics, B]
         loss = ((current_q_values - target_q_values.T) ** 2).mean(dim=1).sum()
-        return loss, coefficients, current_q_values, target_q_values
+        return loss, coefficients, current_q_values, target_q_values, feasible_counts
 
-    def _compiled_critic_loss(self) -> Callable[..., tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]]:
-        """``_critic_loss`` compiled with ``torch.compile``; a compiler failure names the option that caused it."""
-        compiled = th.compile(self._critic_loss)
-
-        def critic_loss(*args: Any) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
-            try:
-                return compiled(*args)
-            except th._dynamo.exc.BackendCompilerFailed as error:
-                raise RuntimeError(
-                    f"compile_update=True: torch.compile could not compile the update ({type(error).__name__}: "
-                    f"{str(error).splitlines()[0] if str(error) else ''}). On the CPU it needs a working C++ compiler "
-                    "(see torch._inductor.config.cpp.cxx); set compile_update=False to train without it."
-                ) from error
-
-        return critic_loss
+    def _run_critic_loss(self, *args: Any) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, list[th.Tensor]]:
+        """``_critic_loss``, compiled with ``compile_update=True``; a compiler failure names the option."""
+        if not self.compile_update:
+            return self._critic_loss(*args)
+        try:
+            return compiled_critic_loss(type(self))(self, *args)
+        except th._dynamo.exc.BackendCompilerFailed as error:
+            raise RuntimeError(
+                f"compile_update=True: torch.compile could not compile the update ({type(error).__name__}: "
+                f"{str(error).splitlines()[0] if str(error) else ''}). On the CPU it needs a working C++ compiler "
+                "(see torch._inductor.config.cpp.cxx); set compile_update=False to train without it."
+            ) from error
 
     def _coefficients(self, observations: PyTorchObs, next_observations: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -790,7 +809,6 @@ class BaseQFunctional(OffPolicyAlgorithm):
             "batch_norm_stats",
             "batch_norm_stats_target",
             "_warned_normalized_constraint",
-            "_critic_loss_function",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
