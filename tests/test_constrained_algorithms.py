@@ -267,6 +267,33 @@ def test_loading_with_a_new_state_independent_constraint_redraws_infeasible_dete
     assert (actions <= 0).all()
 
 
+@pytest.mark.parametrize("loaded_constraint", [None, SignedByObservation()], ids=["none", "state-dependent"])
+def test_loading_without_the_saved_state_independent_constraint_redraws_the_deterministic_candidates(
+    tmp_path, loaded_constraint
+):
+    constrained = QFunctionalTD3("QFPolicy", QuadraticBandit(), action_constraint=NonPositive(), **SMALL)
+    assert (constrained.policy.deterministic_candidates <= 0).all() and constrained.policy.deterministic_candidates_restricted
+    constrained.save(tmp_path / "constrained")
+    loaded = QFunctionalTD3.load(tmp_path / "constrained", action_constraint=loaded_constraint)
+    candidates = loaded.policy.deterministic_candidates
+    assert not loaded.policy.deterministic_candidates_restricted
+    assert (candidates > 0).any(dim=1).float().mean() > 0.5  # the whole box, not the old feasible eighth
+    th.testing.assert_close(loaded.policy.deterministic_features, loaded.policy.basis(candidates))
+    # With the constraint again, the saved (restricted) candidates are kept as they were
+    again = QFunctionalTD3.load(tmp_path / "constrained", action_constraint=NonPositive())
+    th.testing.assert_close(again.policy.deterministic_candidates, constrained.policy.deterministic_candidates)
+
+
+def test_a_policy_saved_before_the_restricted_flag_still_loads(tmp_path):
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(), **SMALL)
+    state = model.policy.state_dict()
+    del state["deterministic_candidates_restricted"]  # as saved by 0.x versions without it
+    fresh = QFunctionalTD3("QFPolicy", QuadraticBandit(), **{**SMALL, "seed": 1})
+    fresh.policy.load_state_dict(state)
+    th.testing.assert_close(fresh.policy.deterministic_candidates, model.policy.deterministic_candidates)
+    assert not fresh.policy.deterministic_candidates_restricted
+
+
 def test_a_terminal_next_state_without_feasible_actions_is_no_error():
     class NoneWhenFirstObservationIsOne:
         def __call__(self, actions, observations):

@@ -276,6 +276,7 @@ class QFunctionalPolicy(BasePolicy):
     q_net_target: CoefficientNetwork | None
     action_optimizer: ActionOptimizer | None
     deterministic_candidates: th.Tensor
+    deterministic_candidates_restricted: th.Tensor
     deterministic_features: th.Tensor
     temperature: th.Tensor
 
@@ -350,6 +351,9 @@ class QFunctionalPolicy(BasePolicy):
         # The fixed candidates of predict(deterministic=True) are saved with the policy; their features are
         # derived, so they are recomputed after loading instead of saved.
         self.register_buffer("deterministic_candidates", self._draw_deterministic_candidates(self.n_action_samples))
+        # Whether they were drawn from a bank restricted by a state-independent constraint (saved: a model loaded
+        # without that constraint redraws them from the whole box)
+        self.register_buffer("deterministic_candidates_restricted", th.tensor(self._restricted_bank))
         self.register_buffer("deterministic_features", self.basis(self.deterministic_candidates), persistent=False)
         self.register_load_state_dict_pre_hook(QFunctionalPolicy._before_load_state_dict)
         self.register_load_state_dict_post_hook(QFunctionalPolicy._after_load_state_dict)
@@ -402,11 +406,24 @@ class QFunctionalPolicy(BasePolicy):
                 stacklevel=4,
             )
 
+    @property
+    def _restricted_bank(self) -> bool:
+        """Whether the action bank holds only the feasible actions of a state-independent constraint."""
+        return self.bank is not None and self.bank_feasible_fraction is not None
+
     def _draw_deterministic_candidates(self, n_samples: int) -> th.Tensor:
         """The fixed candidates of ``predict(deterministic=True)``: from the restricted bank under a constraint."""
-        if self.bank is not None and self.bank_feasible_fraction is not None:
+        if self._restricted_bank:
+            assert self.bank is not None
             return self.bank.sample(n_samples)[0].clone()
         return self._draw_candidates(n_samples)
+
+    def _redraw_deterministic_candidates(self) -> None:
+        """Draw a new fixed candidate set of ``n_action_samples`` (and its features), from the bank as it is now."""
+        self.deterministic_candidates = self._draw_deterministic_candidates(self.n_action_samples)
+        device = self.deterministic_candidates.device
+        self.deterministic_candidates_restricted = th.tensor(self._restricted_bank, device=device)
+        self._refresh_deterministic_features()
 
     @staticmethod
     def _before_load_state_dict(module: nn.Module, state_dict: dict[str, Any], prefix: str, *_args: Any) -> None:
@@ -416,15 +433,22 @@ class QFunctionalPolicy(BasePolicy):
         if saved is not None and saved.shape != module.deterministic_candidates.shape:
             module.n_action_samples = check_positive_int("n_action_samples", saved.shape[0])
             module.deterministic_candidates = module.deterministic_candidates.new_empty(saved.shape)
+        if saved is not None and prefix + "deterministic_candidates_restricted" not in state_dict:
+            # Saved before the flag existed: taken as unrestricted, which keeps those candidates as they were
+            state_dict[prefix + "deterministic_candidates_restricted"] = th.tensor(False)
 
     @staticmethod
     def _after_load_state_dict(module: nn.Module, _incompatible_keys: Any) -> None:
         assert isinstance(module, QFunctionalPolicy)
-        if module.bank_feasible_fraction is not None and module.constraint is not None:
+        if module._restricted_bank and module.constraint is not None:
             # Saved without this constraint (e.g. load(path, action_constraint=...)): the fixed candidates are not
             # masked, so they are redrawn from the restricted bank when any is infeasible.
             if not bool(module.constraint.filter(module.deterministic_candidates).all()):
-                module.deterministic_candidates = module._draw_deterministic_candidates(module.n_action_samples)
+                module._redraw_deterministic_candidates()
+        elif bool(module.deterministic_candidates_restricted) and not module._restricted_bank:
+            # Saved under a state-independent constraint, loaded without it (load(path, action_constraint=None)):
+            # the saved candidates cover the old feasible set only, so they are redrawn from the whole box.
+            module._redraw_deterministic_candidates()
         module._refresh_deterministic_features()
 
     def _refresh_deterministic_features(self) -> None:
@@ -532,8 +556,7 @@ class QFunctionalPolicy(BasePolicy):
         (e.g. to sweep the number of samples at evaluation time, paper Figure 6).
         """
         self.n_action_samples = check_positive_int("n_action_samples", n_action_samples)
-        self.deterministic_candidates = self._draw_deterministic_candidates(self.n_action_samples)
-        self._refresh_deterministic_features()
+        self._redraw_deterministic_candidates()
 
     # --- Constrained action spaces (common.action_constraints) -------------------------------------------------
 
