@@ -2,7 +2,12 @@
 
 import copy
 import json
+import os
+import re
+import subprocess
+import sys
 import zipfile
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -16,6 +21,7 @@ from tests.envs import QuadraticBandit
 
 FAST = dict(learning_starts=50, batch_size=32, buffer_size=2000, n_action_samples=200, n_bootstrap_samples=200)
 POLICY = dict(net_arch=[32, 32], bank_size=5000)
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def torque_limit(actions, observations):
@@ -140,19 +146,32 @@ def test_compile_update_must_be_a_bool(tmp_path):
         QFunctionalTD3.load(tmp_path / "model", compile_update="yes")
 
 
-def test_a_missing_cpp_compiler_is_a_clear_error(tmp_path, monkeypatch):
-    from torch._inductor import config
+MISSING_COMPILER = """
+import torch as th
+from torch._inductor import config
+from sb3_qfunctional import QFunctionalTD3
+from tests.envs import QuadraticBandit
 
-    th._dynamo.reset()
-    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))  # nothing cached: it must compile
-    monkeypatch.setattr(config, "fx_graph_cache", False)
-    monkeypatch.setattr(config.cpp, "cxx", (str(tmp_path / "no-such-c++"),))
-    model = build(QFunctionalTD3, {}, compile_update=True, env=QuadraticBandit())
-    try:
-        with pytest.raises(RuntimeError, match=r"compile_update=True: torch.compile could not compile.*C\+\+ compiler"):
-            model.learn(60)
-    finally:
-        th._dynamo.reset()
+config.fx_graph_cache = False
+config.cpp.cxx = ({compiler!r},)
+model = QFunctionalTD3("QFPolicy", QuadraticBandit(), compile_update=True, policy_kwargs={policy!r}, **{fast!r})
+try:
+    model.learn(60)
+except RuntimeError as error:
+    print("RuntimeError:", error)
+"""
+
+
+def test_a_missing_cpp_compiler_is_a_clear_error(tmp_path):
+    # In a process of its own: torch caches its checks of the compiler and the CPU for the rest of a process.
+    script = MISSING_COMPILER.format(compiler=str(tmp_path / "no-such-c++"), policy=POLICY, fast=FAST)
+    environment = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "inductor")}  # nothing cached
+    result = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=environment, cwd=ROOT, timeout=600
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert re.search(r"RuntimeError: compile_update=True: torch.compile could not compile.*C\+\+ compiler", result.stdout)
+    assert "compile_update=False" in result.stdout
 
 
 def test_pendulum_is_the_non_terminal_env_these_tests_assume():
