@@ -202,6 +202,16 @@ def test_the_constraint_comes_from_the_env_unless_set_or_turned_off():
     assert QFunctionalTD3("QFPolicy", "Pendulum-v1", **SMALL).action_constraint is None  # nothing declared
 
 
+def test_load_with_action_constraint_auto_takes_the_constraint_of_the_env_given(tmp_path):
+    QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint=None, **SMALL).save(tmp_path / "free")
+    wrapped = ActionConstraintWrapper(gym.make("Pendulum-v1"), SpeedLimit())
+    loaded = QFunctionalTD3.load(tmp_path / "free", env=wrapped, action_constraint="auto")
+    assert isinstance(loaded.action_constraint, SpeedLimit) and loaded.policy.constraint is not None
+    assert QFunctionalTD3.load(tmp_path / "free", action_constraint="auto").action_constraint is None  # no env
+    with pytest.raises(ValueError, match="action_constraint must be 'auto'"):
+        QFunctionalTD3.load(tmp_path / "free", action_constraint="everywhere")
+
+
 @pytest.mark.parametrize(
     ("constraint", "message"),
     [

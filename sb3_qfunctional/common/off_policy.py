@@ -388,6 +388,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
         return model
 
     def _setup_model(self) -> None:
+        # load() sets these attributes directly, from the saved data and a load(path, key=value) override, without
+        # __init__'s checks: "auto" is resolved against the env given to load(), and a bad value is a clear error.
+        self.action_constraint = resolve_action_constraint(self.action_constraint, self.env)
+        self.compile_update = check_bool("compile_update", self.compile_update)
         # The policy is built from the user's policy_kwargs plus what the algorithm owns; the user's
         # dict itself is stored (and saved) unchanged.
         user_policy_kwargs = self.policy_kwargs
@@ -411,8 +415,6 @@ class BaseQFunctional(OffPolicyAlgorithm):
             shape = cast(tuple[int, ...], self.action_space.shape)
             self.action_noise = NormalActionNoise(mean=np.zeros(shape), sigma=np.full(shape, self.exploration_noise))
         self._create_aliases()
-        # Validated again here: load() restores the attribute (and a load(path, compile_update=...) override) directly.
-        self.compile_update = check_bool("compile_update", self.compile_update)
         # Listed once, instead of walking the modules for .parameters() on every update (empty: no target network).
         self._polyak_params, self._polyak_target_params = [], []
         self.batch_norm_stats, self.batch_norm_stats_target = [], []
