@@ -443,13 +443,15 @@ class QFunctionalPolicy(BasePolicy):
         if module._restricted_bank and module.constraint is not None:
             # Saved without this constraint (e.g. load(path, action_constraint=...)): the fixed candidates are not
             # masked, so they are redrawn from the restricted bank when any is infeasible.
-            if not bool(module.constraint.filter(module.deterministic_candidates).all()):
-                module._redraw_deterministic_candidates()
-        elif bool(module.deterministic_candidates_restricted) and not module._restricted_bank:
+            stale = not bool(module.constraint.filter(module.deterministic_candidates).all())
+        else:
             # Saved under a state-independent constraint, loaded without it (load(path, action_constraint=None)):
             # the saved candidates cover the old feasible set only, so they are redrawn from the whole box.
-            module._redraw_deterministic_candidates()
-        module._refresh_deterministic_features()
+            stale = bool(module.deterministic_candidates_restricted)
+        if stale:
+            module._redraw_deterministic_candidates()  # (with their features)
+        else:
+            module._refresh_deterministic_features()
 
     def _refresh_deterministic_features(self) -> None:
         with th.no_grad():
