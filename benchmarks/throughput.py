@@ -25,6 +25,10 @@ from sb3_qfunctional.reporting import command_line, machine_description, write_r
 from sb3_qfunctional import QFunctional, QFunctionalTD3
 
 
+#: the compared configurations (``make_model`` builds each)
+CONFIGURATIONS = ("QFunctionalTD3", "QFunctionalTD3 (compile_update)", "TD3", "TD3 (fused Adam)", "QFunctional")
+
+
 def make_model(name: str, env_id: str, learning_starts: int, seed: int) -> Any:
     """Build one of the compared configurations (paper settings; only learning_starts is shortened)."""
     common: dict[str, Any] = dict(batch_size=512, buffer_size=100_000, learning_starts=learning_starts, seed=seed)
@@ -94,8 +98,8 @@ def main() -> None:
     parser.add_argument(
         "--algos",
         nargs="+",
-        default=["QFunctionalTD3", "QFunctionalTD3 (compile_update)", "TD3", "TD3 (fused Adam)", "QFunctional"],
-        choices=["QFunctionalTD3", "QFunctionalTD3 (compile_update)", "TD3", "TD3 (fused Adam)", "QFunctional"],
+        default=list(CONFIGURATIONS),
+        choices=CONFIGURATIONS,
     )
     parser.add_argument("--rounds", type=int, default=5, help="timed rounds per algorithm, interleaved")
     parser.add_argument("--steps", type=int, default=3000, help="environment steps per timed round")
