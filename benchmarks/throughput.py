@@ -140,9 +140,7 @@ def measure(args: argparse.Namespace) -> None:
             print(f"round {round_index}: {name}: {rates[name][-1]:.1f} steps/s", flush=True)
 
     # Where the time goes: one gradient update and one acting step, timed alone, for each configuration.
-    updates: dict[str, Callable[[], Any]] = {
-        name: functools.partial(model.train, 1, 512) for name, model in models.items()
-    }
+    updates: dict[str, Callable[[], Any]] = {name: functools.partial(model.train, 1, 512) for name, model in models.items()}
     update_ms = interleaved_ms_per_call(updates, n_blocks=10, calls_per_block=20)
     predicts: dict[str, Callable[[], Any]] = {
         name: functools.partial(model.predict, model.env.reset()) for name, model in models.items()

@@ -599,7 +599,10 @@ def draw_curves(axis: Any, curves: dict[str, tuple[np.ndarray, np.ndarray]], col
         stderr = returns.std(axis=0, ddof=1) / np.sqrt(len(returns)) if len(returns) > 1 else np.zeros_like(mean)
         single = len(timesteps) == 1  # a single evaluation (a rebuilt run) is a point, not a line
         (line,) = axis.plot(
-            timesteps, mean, label=f"{label} ({len(returns)} seeds)", color=(colors or {}).get(label),
+            timesteps,
+            mean,
+            label=f"{label} ({len(returns)} seeds)",
+            color=(colors or {}).get(label),
             marker="o" if single else None,
         )
         if single:
@@ -681,8 +684,11 @@ def unfinished_lines(runs: Sequence[Run]) -> list[str]:
     stopped = [(run, run.returncode) for run in runs if run.returncode is not None and run.returncode < 0]
     if stopped:
         names = ", ".join(f"{run.variant.label} seed {run.seed} ({signal.Signals(-code).name})" for run, code in stopped)
-        lines += ["", f"Stopped by a signal before finishing (resumed from its last checkpoint by the next call, or "
-                  f"trained again where it has none): {names}."]
+        lines += [
+            "",
+            f"Stopped by a signal before finishing (resumed from its last checkpoint by the next call, or "
+            f"trained again where it has none): {names}.",
+        ]
     for run in runs:
         if run.returncode is not None and run.returncode > 0:
             lines += ["", f"Run {run.variant.label} seed {run.seed} failed (exit {run.returncode}):", "", "```"]
@@ -690,9 +696,7 @@ def unfinished_lines(runs: Sequence[Run]) -> list[str]:
     return lines
 
 
-def add_run_arguments(
-    parser: argparse.ArgumentParser, seeds: int, steps: int, env: str, hyperparams: str = "default"
-) -> None:
+def add_run_arguments(parser: argparse.ArgumentParser, seeds: int, steps: int, env: str, hyperparams: str = "default") -> None:
     """The options shared by the compare tool and the benchmark scripts built on it."""
     from sb3_qfunctional.zoo import HYPERPARAMS_SETS
 

@@ -161,9 +161,7 @@ def test_make_basis_checks_an_instance_against_the_action_space():
 
 @pytest.mark.parametrize("basis_class", [LegendreBasis, PolynomialBasis])
 @pytest.mark.parametrize(("action_dim", "rank"), [(1, 1), (1, 4), (4, 3), (6, 2), (17, 3)])
-def test_product_features_from_the_non_constant_factors_match_the_product_over_all_dimensions(
-    basis_class, action_dim, rank
-):
+def test_product_features_from_the_non_constant_factors_match_the_product_over_all_dimensions(basis_class, action_dim, rank):
     basis = basis_class(action_dim, rank)
     actions = th.rand(6, 5, action_dim, dtype=th.float64) * 2 - 1
     one_dimensional = {  # p_n(a) for n = 0 .. rank, straight from the definitions

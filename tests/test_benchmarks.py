@@ -174,9 +174,7 @@ def test_a_variant_trains_with_the_yaml_file_of_its_hyperparameter_set(tmp_path)
     for variant in (paper, default):
         command = train_command("Hopper-v5", variant, 0, 1000, 100, 1, tmp_path)
         assert command[command.index("--conf-file") + 1] == str(hyperparams_file("td3", variant.hyperparams))
-    settings = [
-        Run(variant, 0, tmp_path, command=command).settings["yaml_entry_sha256"] for variant in (paper, default)
-    ]
+    settings = [Run(variant, 0, tmp_path, command=command).settings["yaml_entry_sha256"] for variant in (paper, default)]
     assert settings[0] != settings[1]  # a finished run of one set is never reused for the other
     assert "--conf-file" not in train_command("Pendulum-v1", Variant("ppo", "ppo"), 0, 100, 10, 1, tmp_path)
     with pytest.raises(ValueError, match="Unknown hyperparameter set"):
@@ -397,6 +395,7 @@ def test_the_constrained_target_is_decided_only_with_every_seed():
     behind = {**iqm, "sac": (2000.0, 0, 0)}
     assert "not met" in constrained.target_lines(behind, one_seed, 1)[-1]
     assert "runs missing" in constrained.target_lines({"td3": iqm["td3"]}, {"td3": 1}, 1)[-1]
+
 
 def test_a_run_s_settings_hash_only_the_yaml_entry_it_trains_with(tmp_path):
     yaml_file = tmp_path / "td3.yml"

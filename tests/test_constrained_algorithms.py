@@ -89,9 +89,7 @@ def test_noise_that_leaves_the_set_is_redrawn_then_dropped():
 def linear_q_model(constraint, algorithm_class=QFunctionalTD3, **kwargs):
     """A model on a 1-D bandit whose coefficients make Q increase with the action (max at a = 1)."""
     env = QuadraticBandit(action_dim=1)
-    model = algorithm_class(
-        "QFPolicy", env, action_constraint=constraint, policy_kwargs=dict(rank=1), **{**SMALL, **kwargs}
-    )
+    model = algorithm_class("QFPolicy", env, action_constraint=constraint, policy_kwargs=dict(rank=1), **{**SMALL, **kwargs})
     basis = model.policy.basis
     slope = (basis(th.ones(1, 1)) - basis(-th.ones(1, 1)))[0]  # Q(a) = features(a) . slope, increasing in a
     return model, slope
@@ -352,8 +350,13 @@ def test_a_restricted_bank_smaller_than_a_draw_warns_and_an_empty_set_without_a_
         QFunctionalTD3("QFPolicy", QuadraticBandit(), action_constraint=Tiny(), policy_kwargs=dict(bank_size=100_000),
                        **SMALL)  # fmt: skip
     with pytest.raises(ValueError, match="admits none of 65536 uniform actions"):
-        QFunctionalTD3("QFPolicy", QuadraticBandit(), policy_kwargs=dict(use_action_bank=False),
-                       action_constraint=lambda actions, observations: th.zeros(len(actions), dtype=th.bool), **SMALL)
+        QFunctionalTD3(
+            "QFPolicy",
+            QuadraticBandit(),
+            policy_kwargs=dict(use_action_bank=False),
+            action_constraint=lambda actions, observations: th.zeros(len(actions), dtype=th.bool),
+            **SMALL,
+        )
 
 
 def test_normalised_observations_that_the_constraint_cannot_unnormalise_warn(tmp_path):

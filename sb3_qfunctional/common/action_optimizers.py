@@ -122,9 +122,7 @@ class CEMOptimizer(ActionOptimizer):
     """
 
     name = "cem"
-    defaults: ClassVar[dict[str, Any]] = dict(
-        n_samples=64, n_elites=6, n_iterations=2, min_std=0.01, refine_targets=False
-    )
+    defaults: ClassVar[dict[str, Any]] = dict(n_samples=64, n_elites=6, n_iterations=2, min_std=0.01, refine_targets=False)
 
     def __init__(
         self,
@@ -160,9 +158,7 @@ class CEMOptimizer(ActionOptimizer):
         for _ in range(self.n_iterations):
             mean = elites.mean(dim=1, keepdim=True)  # [B, 1, d]
             std = elites.std(dim=1, keepdim=True, correction=0).clamp(min=self.min_std)  # [B, 1, d]
-            noise = th.randn(
-                batch_size, self.n_samples, action_dim, generator=generator, device=mean.device, dtype=mean.dtype
-            )
+            noise = th.randn(batch_size, self.n_samples, action_dim, generator=generator, device=mean.device, dtype=mean.dtype)
             samples = (mean + std * noise).clamp(-1.0, 1.0)  # [B, M, d]
             values = evaluate_per_state(coefficients, basis(samples))  # [B, M]
             elite_values, index = values.topk(self.n_elites, dim=1)

@@ -715,9 +715,7 @@ class QFunctionalPolicy(BasePolicy):
         """
         import cloudpickle
 
-        th.save(
-            {"state_dict": self.state_dict(), "data": self._get_constructor_parameters()}, path, pickle_module=cloudpickle
-        )
+        th.save({"state_dict": self.state_dict(), "data": self._get_constructor_parameters()}, path, pickle_module=cloudpickle)
 
     def set_training_mode(self, mode: bool) -> None:
         """

@@ -79,9 +79,7 @@ def _finite_mean(values: th.Tensor) -> th.Tensor:
     return values.where(finite, 0.0).sum(dim=1) / finite.sum(dim=1)
 
 
-def soft_value(
-    q_values: th.Tensor, temperature: float | th.Tensor, n_feasible: th.Tensor | None = None
-) -> th.Tensor:
+def soft_value(q_values: th.Tensor, temperature: float | th.Tensor, n_feasible: th.Tensor | None = None) -> th.Tensor:
     """
     Eq. 7, state value under entropy regularisation: ``tau * log(mean_i exp(Q_i / tau))``, computed stably as
     ``tau * (logsumexp(Q / tau) - log k)``. It lies between the mean and the max of the sampled values and
