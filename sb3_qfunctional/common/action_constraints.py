@@ -256,13 +256,16 @@ def mask_rows(
         drawn.append(extra)
         n_drawn += n_samples * missing
         missing = missing & ~extra_mask.any(dim=1)
-    full_mask = th.cat(masks, dim=1)  # [B, K']
     if bool(missing.any()):
         state = int(missing.nonzero()[0, 0])
         feasible_fraction = float(mask.float().mean())
         raise no_feasible_action_error(state, feasible_fraction, int(n_drawn[state]), n_samples_name, observations)
-    table = th.cat(tables, dim=-1).masked_fill(~full_mask, -th.inf)
-    return MaskedTable(table, th.cat(drawn), full_mask.sum(dim=1), n_drawn)
+    # Without extra draws (the usual case) no concatenation: it would copy the whole table
+    full_mask = mask if len(masks) == 1 else th.cat(masks, dim=1)  # [B, K']
+    table = tables[0] if len(tables) == 1 else th.cat(tables, dim=-1)  # [..., B, K']
+    all_drawn = candidates if len(drawn) == 1 else th.cat(drawn)  # [K', d]
+    # count_nonzero, not sum: a bool sum first copies the mask to int64
+    return MaskedTable(table.masked_fill(~full_mask, -th.inf), all_drawn, full_mask.count_nonzero(dim=1), n_drawn)
 
 
 def feasible_uniform_actions(
