@@ -9,8 +9,8 @@ refines only a few of the best candidates of each state:
 - ``"cem"``: the cross-entropy method, as in QT-Opt: fit a Gaussian per state to the elite candidates, draw from it,
   refit to the new elites, a few times.
 - ``"gradient"``: projected gradient ascent on ``Q(s, .)``, from the best few candidates. The basis gives
-  ``d features / d a`` in closed form (``ActionBasis.value_and_gradient``), so a step costs no pass through the
-  network.
+  ``d features / d a`` in closed form (``ActionBasis.value_and_gradient``): each partial derivative of Q is itself
+  a Q-functional, so a step costs one small GEMM per state and no pass through the network.
 
 Each returns, per state, the best action it has evaluated, the starting candidate included: a refined action is
 never worse than the best sampled one, and it stays in ``[-1, 1]``.
@@ -207,11 +207,13 @@ class GradientAscentOptimizer(ActionOptimizer):
     ) -> tuple[th.Tensor, th.Tensor]:
         actions, values = starts, start_values  # [B, M, d], [B, M]
         step = th.full_like(values, self.step_size)  # [B, M]
-        _, gradient = basis.value_and_gradient(coefficients, actions)  # [B, M, d]
+        # Q and its d partial derivatives are Q-functionals of the action: their coefficients once, then one GEMM a step
+        gradient_coefficients = basis.gradient_coefficients(coefficients)  # [B, 1 + d, F]
+        _, gradient = basis.value_and_gradient_from(gradient_coefficients, actions)  # [B, M, d]
         for _ in range(self.n_iterations):
             direction = gradient / gradient.norm(dim=-1, keepdim=True).clamp(min=1e-12)
             proposal = (actions + step.unsqueeze(-1) * direction).clamp(-1.0, 1.0)
-            proposal_values, proposal_gradient = basis.value_and_gradient(coefficients, proposal)
+            proposal_values, proposal_gradient = basis.value_and_gradient_from(gradient_coefficients, proposal)
             better = proposal_values > values
             actions = th.where(better.unsqueeze(-1), proposal, actions)
             values = th.where(better, proposal_values, values)

@@ -55,6 +55,9 @@ class ActionBasis(nn.Module):
     name: str = ""
     multi_indices: th.Tensor
     scale: th.Tensor
+    derivative_columns: th.Tensor
+    derivative_sources: th.Tensor
+    derivative_weights: th.Tensor
 
     def __init__(self, action_dim: int, rank: int = 3, scale_power: float = 2.0):
         super().__init__()
@@ -67,6 +70,15 @@ class ActionBasis(nn.Module):
         scale = (1.0 / norms**self.scale_power).float()  # [n_terms]
         self.register_buffer("multi_indices", indices, persistent=False)
         self.register_buffer("scale", self._expand_scale(scale), persistent=False)
+        # The derivative map (``_derivative_terms``) as three aligned lists: dimension k and target feature g as one
+        # column index k * F + g of a [d * F] row, source feature f, weight w
+        terms = self._derivative_terms()
+        n_features = self.n_features
+        self.register_buffer(
+            "derivative_columns", th.tensor([k * n_features + g for k, _, g, _ in terms], dtype=th.long), persistent=False
+        )
+        self.register_buffer("derivative_sources", th.tensor([f for _, f, _, _ in terms], dtype=th.long), persistent=False)
+        self.register_buffer("derivative_weights", th.tensor([w for *_, w in terms], dtype=th.float32), persistent=False)
 
     @property
     def n_terms(self) -> int:
@@ -112,14 +124,48 @@ class ActionBasis(nn.Module):
                 f"value_and_gradient expects coefficients [B, {self.n_features}] and actions [B, M, {self.action_dim}], "
                 f"got {tuple(coefficients.shape)} and {tuple(actions.shape)}"
             )
-        # The scaling multiplies each feature: fold it into the coefficients once.
-        return self._value_and_gradient(coefficients * self.scale, actions.to(self.scale.dtype))
+        return self.value_and_gradient_from(self.gradient_coefficients(coefficients), actions)
+
+    def gradient_coefficients(self, coefficients: th.Tensor) -> th.Tensor:
+        """
+        The coefficients of ``Q`` and of each ``dQ / da_k`` over the unscaled features: every partial derivative of a
+        feature is a weighted sum of other features (``_derivative_terms``), so each ``dQ / da_k`` is a Q-functional
+        too. Computed once per state, they make every later ``value_and_gradient_from`` one batched GEMM.
+
+        :param coefficients: ``[B, n_features]``
+        :return: ``[B, 1 + action_dim, n_features]``: ``Q``'s, then ``dQ / da_k``'s for each ``k``
+        """
+        scaled = coefficients * self.scale  # [B, F]: the scaling folded into the coefficients
+        batch_size = scaled.shape[0]
+        derivatives = scaled.new_zeros(batch_size, self.action_dim * self.n_features)  # [B, d * F]
+        weights = self.derivative_weights.to(scaled.dtype)
+        derivatives.index_add_(1, self.derivative_columns, scaled[:, self.derivative_sources] * weights)
+        return th.cat([scaled.unsqueeze(1), derivatives.view(batch_size, self.action_dim, self.n_features)], dim=1)
+
+    def value_and_gradient_from(self, gradient_coefficients: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        ``value_and_gradient`` from the states' ``gradient_coefficients`` ``[B, 1 + d, F]``: one GEMM per state.
+
+        :param actions: ``[B, M, action_dim]`` in ``[-1, 1]``
+        :return: ``Q`` ``[B, M]`` and ``dQ / da`` ``[B, M, action_dim]``
+        """
+        features = self._unscaled_features(actions.to(self.scale.dtype))  # [B, M, F]
+        both = features @ gradient_coefficients.transpose(1, 2)  # [B, M, 1 + d]
+        return both[..., 0], both[..., 1:]
 
     def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
         raise NotImplementedError
 
-    def _value_and_gradient(self, coefficients: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    def _derivative_terms(self) -> list[tuple[int, int, int, float]]:
+        """
+        The partial derivatives of the unscaled features, as features: ``(k, f, g, w)`` for each term ``w * psi_g``
+        of ``d psi_f / d a_k`` (every term of every derivative; a feature constant in ``a_k`` has none).
+        """
         raise NotImplementedError
+
+    def _feature_index(self) -> dict[tuple[int, ...], int]:
+        """Multi-index -> its term's position (the first feature of that term)."""
+        return {tuple(index): term for term, index in enumerate(self.multi_indices.tolist())}
 
     def extra_repr(self) -> str:
         return f"action_dim={self.action_dim}, rank={self.rank}, scale_power={self.scale_power}, n_features={self.n_features}"
@@ -150,13 +196,13 @@ class ProductBasis(ActionBasis):
         self.register_buffer("factor_rows", rows, persistent=False)  # [n_terms, rank]
         self.register_buffer("factor_dims", dims, persistent=False)  # [n_terms, rank]
 
-    def _one_dimensional(self, actions: th.Tensor, derivatives: bool = False) -> tuple[th.Tensor, th.Tensor | None]:
+    def _one_dimensional(self, actions: th.Tensor) -> th.Tensor:
         """
-        ``p_n(a_j)`` for ``n = 0 .. rank``, and, with ``derivatives``, ``p_n'(a_j)`` (else ``None``), laid out as the
-        table the factors are gathered from: row ``j * (rank + 1) + n`` holds ``p_n(a_j)`` for every action.
+        ``p_n(a_j)`` for ``n = 0 .. rank``, laid out as the table the factors are gathered from: row
+        ``j * (rank + 1) + n`` holds ``p_n(a_j)`` for every action.
 
         :param actions: ``[d, N]`` (one row per dimension)
-        :return: ``[d * (rank + 1), N]`` each
+        :return: ``[d * (rank + 1), N]``
         """
         raise NotImplementedError
 
@@ -171,29 +217,27 @@ class ProductBasis(ActionBasis):
 
     def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
         leading = actions.shape[:-1]
-        table, _ = self._one_dimensional(actions.reshape(-1, self.action_dim).T)
+        table = self._one_dimensional(actions.reshape(-1, self.action_dim).T)
         product = self._gather(table, 0)  # [n_terms, N]
         for slot in range(1, self.rank):
             product = product * self._gather(table, slot)
         return product.T.reshape(*leading, self.n_terms)  # a transposed view for 2-D actions: the GEMM takes it as is
 
-    def _value_and_gradient(self, coefficients: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        batch_size, n_actions, _ = actions.shape
-        table, derivative_table = self._one_dimensional(actions.reshape(-1, self.action_dim).T, derivatives=True)
-        assert derivative_table is not None
-        factors = th.stack([self._gather(table, slot) for slot in range(self.rank)], dim=1)  # [n_terms, rank, N]
-        factor_derivatives = th.stack([self._gather(derivative_table, slot) for slot in range(self.rank)], dim=1)
-        # d/da_k prod_s f_s = f_k' prod_{s != k} f_s: the other slots' product from prefix and suffix products
-        ones = th.ones_like(factors[:, :1])
-        before = th.cat([ones, factors[:, :-1]], dim=1).cumprod(dim=1)
-        after = th.cat([factors[:, 1:], ones], dim=1).flip(1).cumprod(dim=1).flip(1)
-        per_action = coefficients.T.repeat_interleave(n_actions, dim=1)  # [n_terms, N]: each state's, M times
-        value = (per_action * before[:, -1] * factors[:, -1]).sum(dim=0)  # [N]
-        slot_gradients = per_action.unsqueeze(1) * factor_derivatives * before * after  # [n_terms, rank, N]
-        # Each slot belongs to one dimension (a padding slot adds 0 to dimension 0: p_0' = 0)
-        gradient = th.zeros(self.action_dim, value.shape[0], dtype=value.dtype, device=value.device)
-        gradient.index_add_(0, self.factor_dims.reshape(-1), slot_gradients.reshape(self.n_terms * self.rank, -1))
-        return value.view(batch_size, n_actions), gradient.T.reshape(batch_size, n_actions, self.action_dim)
+    def _derivative_terms(self) -> list[tuple[int, int, int, float]]:
+        # d/da_k prod_j p_{c_j}(a_j) = p'_{c_k}(a_k) prod_{j != k} p_{c_j}(a_j), and p'_n = sum_m w_{n,m} p_m (m < n):
+        # the term with c_k replaced by m, which has a lower total degree and so is in the basis
+        position = self._feature_index()
+        terms = []
+        for term, exponents in enumerate(self.multi_indices.tolist()):
+            for k, degree in enumerate(exponents):
+                for lower, weight in self._one_dimensional_derivative(degree):
+                    target = (*exponents[:k], lower, *exponents[k + 1 :])
+                    terms.append((k, term, position[target], weight))
+        return terms
+
+    def _one_dimensional_derivative(self, degree: int) -> list[tuple[int, float]]:
+        """``p'_degree`` as ``sum_m w_m p_m``: the pairs ``(m, w_m)``."""
+        raise NotImplementedError
 
 
 class PolynomialBasis(ProductBasis):
@@ -207,15 +251,14 @@ class PolynomialBasis(ProductBasis):
 
     name = "polynomial"
 
-    def _one_dimensional(self, actions: th.Tensor, derivatives: bool = False) -> tuple[th.Tensor, th.Tensor | None]:
+    def _one_dimensional(self, actions: th.Tensor) -> th.Tensor:
         powers = [th.ones_like(actions), actions]
         for _ in range(2, self.rank + 1):
             powers.append(powers[-1] * actions)
-        if not derivatives:
-            return self._table(powers), None
-        # d/da a^n = n a^(n-1)
-        slopes = [th.zeros_like(actions)] + [degree * powers[degree - 1] for degree in range(1, self.rank + 1)]
-        return self._table(powers), self._table(slopes)
+        return self._table(powers)
+
+    def _one_dimensional_derivative(self, degree: int) -> list[tuple[int, float]]:
+        return [(degree - 1, float(degree))] if degree > 0 else []  # d/da a^n = n a^(n-1)
 
 
 class LegendreBasis(ProductBasis):
@@ -230,18 +273,16 @@ class LegendreBasis(ProductBasis):
 
     name = "legendre"
 
-    def _one_dimensional(self, actions: th.Tensor, derivatives: bool = False) -> tuple[th.Tensor, th.Tensor | None]:
+    def _one_dimensional(self, actions: th.Tensor) -> th.Tensor:
         # Bonnet's recursion: (n + 1) P_{n+1}(x) = (2n + 1) x P_n(x) - n P_{n-1}(x)
         legendre = [th.ones_like(actions), actions]
         for n in range(1, self.rank):
             legendre.append(((2 * n + 1) * actions * legendre[n] - n * legendre[n - 1]) / (n + 1))
-        if not derivatives:
-            return self._table(legendre), None
-        # P'_{n+1} = P'_{n-1} + (2n + 1) P_n, from P'_0 = 0 and P'_1 = 1
-        slopes = [th.zeros_like(actions), th.ones_like(actions)]
-        for n in range(1, self.rank):
-            slopes.append(slopes[n - 1] + (2 * n + 1) * legendre[n])
-        return self._table(legendre), self._table(slopes)
+        return self._table(legendre)
+
+    def _one_dimensional_derivative(self, degree: int) -> list[tuple[int, float]]:
+        # P'_n = sum of (2m + 1) P_m over m = n - 1, n - 3, ... >= 0
+        return [(lower, float(2 * lower + 1)) for lower in range(degree - 1, -1, -2)]
 
 
 class FourierBasis(ActionBasis):
@@ -270,15 +311,15 @@ class FourierBasis(ActionBasis):
         phases = actions @ self._frequencies(actions.dtype).T  # [..., n_terms]
         return th.cat([th.cos(phases), th.sin(phases)], dim=-1)
 
-    def _value_and_gradient(self, coefficients: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        frequencies = self._frequencies(actions.dtype)
-        phases = actions @ frequencies.T  # [B, M, n_terms]
-        cos, sin = th.cos(phases), th.sin(phases)
-        cos_coefficients, sin_coefficients = coefficients.unsqueeze(1).chunk(2, dim=-1)  # [B, 1, n_terms] each
-        value = (cos * cos_coefficients + sin * sin_coefficients).sum(dim=-1)
-        # d cos(w . a) / da = -sin(w . a) w and d sin(w . a) / da = cos(w . a) w
-        gradient = (cos * sin_coefficients - sin * cos_coefficients) @ frequencies  # [B, M, d]
-        return value, gradient
+    def _derivative_terms(self) -> list[tuple[int, int, int, float]]:
+        # d cos(w . a) / da_k = -w_k sin(w . a) and d sin(w . a) / da_k = w_k cos(w . a), with w = pi / L * c
+        n_terms, terms = self.n_terms, []
+        for term, exponents in enumerate(self.multi_indices.tolist()):
+            for k, exponent in enumerate(exponents):
+                if exponent:
+                    frequency = math.pi / self.action_range * exponent
+                    terms += [(k, term, n_terms + term, -frequency), (k, n_terms + term, term, frequency)]
+        return terms
 
 
 # --- Eqs. 3-5: Q is the dot product of coefficients and basis features, in three layouts -------------------
