@@ -22,7 +22,16 @@ Cost: the wall-clock time of one selection (the 1000-sample GEMM, and the refine
     python -m benchmarks.action_optimizers
 
 A trained agent's coefficient network can replace the random one: ``--agent <model.zip> <env id>`` (its states are
-collected by running its deterministic policy). Writes ``action_optimizers.{md,csv}`` to ``--output-dir``.
+collected by running its deterministic policy).
+
+Returns: ``--returns-agent <model.zip> <env id>`` evaluates a trained agent's deterministic policy over ``--episodes``
+episodes once per method, the same Q-functional acting through each (``load(path, action_optimizer=method)``; the
+agent was trained with whatever it was trained with). The episodes start from the same seeded states for every
+method. An agent with an action constraint keeps it, and the refinements it rejects fall back to the best feasible
+sample, so this also measures constrained agents, which the quality table cannot (it maximises over the whole box).
+
+Writes ``action_optimizers.{md,csv}`` (and ``action_optimizer_returns.csv`` with ``--returns-agent``) to
+``--output-dir``.
 """
 
 import argparse
@@ -30,6 +39,7 @@ import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any, cast
 
 import torch as th
 
@@ -43,6 +53,7 @@ TASKS = {3: ("Hopper-v5", 11), 6: ("Walker2d-v5", 17), 8: ("Ant-v5", 105), 17: (
 METHODS = ("uniform", *sorted(ACTION_OPTIMIZERS))
 N_SAMPLES = 1000
 CSV_COLUMNS = "source,action_dim,method,fraction_below,normalised_gap,ms_predict,ms_update"
+RETURNS_COLUMNS = "source,action_dim,method,episodes,mean_return,std_return,cpu_seconds_per_episode"
 
 Coefficients = Callable[[th.Tensor], th.Tensor]  # observations [B, obs] -> coefficients [B, F]
 
@@ -120,21 +131,60 @@ def random_network(obs_dim: int, basis: LegendreBasis, seed: int) -> Coefficient
     return lambda observations: network(observations.unsqueeze(0))[0]
 
 
+def load_agent(path: str, env_id: str, **kwargs: Any) -> Any:
+    """A trained QFunctionalTD3: a ``.zip``, or a compare-tool run folder (its final model); ``kwargs`` go to ``load``."""
+    from sb3_qfunctional import QFunctionalTD3
+    from sb3_qfunctional.compare import Run, Variant
+
+    if Path(path).is_dir():
+        return Run(Variant("agent", "qfunctional_td3"), 0, Path(path)).load_model(env_id, device="cpu", **kwargs)
+    return QFunctionalTD3.load(path, device="cpu", **kwargs)
+
+
 def agent_source(path: str, env_id: str, n_states: int) -> tuple[str, Coefficients, th.Tensor, LegendreBasis]:
     """A trained Q-functional's mean-of-critics coefficient network and states from its own policy."""
     from benchmarks.policy_quality import collect_states
-    from sb3_qfunctional.compare import Run, Variant
 
-    model = Run(Variant("agent", "qfunctional_td3"), 0, Path(path)).load_model(env_id) if Path(path).is_dir() else None
-    if model is None:
-        from sb3_qfunctional import QFunctionalTD3
-
-        model = QFunctionalTD3.load(path, device="cpu")
+    model = load_agent(path, env_id)
     basis = model.policy.basis
     if not isinstance(basis, LegendreBasis):
         raise SystemExit(f"--agent {path}: this benchmark measures Legendre bases, the agent has {type(basis).__name__}")
     states = th.as_tensor(collect_states(model, env_id, n_states, seed=0))
     return f"{env_id} agent {path}", lambda obs: model.policy.q_net(obs).mean(dim=0), states, basis
+
+
+def agent_returns(path: str, env_id: str, episodes: int) -> list[dict[str, object]]:
+    """One row per method: the agent's deterministic return when it acts through that method, and its CPU cost."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy
+
+    rows = []
+    for method in METHODS:
+        model = load_agent(path, env_id, action_optimizer=None if method == "uniform" else method)
+        env = make_vec_env(env_id, n_envs=1, seed=0)  # the same start states for every method
+        start = time.process_time()
+        returns, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True)
+        returns = cast(list[float], returns)  # (return_episode_rewards: one return per episode)
+        cpu_seconds = time.process_time() - start
+        env.close()
+        rows.append(
+            dict(
+                source=f"{env_id} agent {path}",
+                action_dim=model.policy.action_dim,
+                method=method,
+                episodes=episodes,
+                mean_return=float(statistics.mean(returns)),
+                std_return=float(statistics.pstdev(returns)),
+                cpu_seconds_per_episode=cpu_seconds / episodes,
+            )
+        )
+    return rows
+
+
+def write_csv(path: Path, columns: str, rows: list[dict[str, object]]) -> None:
+    with open(path, "w") as csv_file:
+        csv_file.write(columns + "\n")
+        csv_file.writelines(",".join(str(row[key]) for key in columns.split(",")) + "\n" for row in rows)
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -144,6 +194,9 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--repeats", type=int, default=50, help="timed calls for one state (a tenth for 512 states)")
     parser.add_argument("--agent", nargs=2, action="append", default=[], metavar=("MODEL", "ENV"),
                         help="a trained QFunctionalTD3 (a .zip, or a compare-tool run folder) and its env id")  # fmt: skip
+    parser.add_argument("--returns-agent", nargs=2, action="append", default=[], metavar=("MODEL", "ENV"),
+                        help="a trained QFunctionalTD3 whose deterministic return is measured with each method")  # fmt: skip
+    parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes per method (--returns-agent)")
     parser.add_argument("--output-dir", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
@@ -161,10 +214,12 @@ def main(argv: list[str] | None = None) -> Path:
         source, coefficient_fn, states, basis = agent_source(path, env_id, args.states)
         rows += measure(source, coefficient_fn, states, basis, args.repeats)
 
+    return_rows = [row for path, env_id in args.returns_agent for row in agent_returns(path, env_id, args.episodes)]
+
     args.output_dir.mkdir(parents=True, exist_ok=True)
-    with open(args.output_dir / "action_optimizers.csv", "w") as csv_file:
-        csv_file.write(CSV_COLUMNS + "\n")
-        csv_file.writelines(",".join(str(row[key]) for key in CSV_COLUMNS.split(",")) + "\n" for row in rows)
+    write_csv(args.output_dir / "action_optimizers.csv", CSV_COLUMNS, rows)
+    if return_rows:
+        write_csv(args.output_dir / "action_optimizer_returns.csv", RETURNS_COLUMNS, return_rows)
     lines = [
         "# Maximising Q(s, .) in higher dimensions: uniform samples, CEM and gradient refinement",
         "",
@@ -185,6 +240,21 @@ def main(argv: list[str] | None = None) -> Path:
             for row in rows
         ),
     ]
+    if return_rows:
+        lines += [
+            "",
+            f"## Returns: each trained agent acting through each method ({args.episodes} deterministic episodes)",
+            "",
+            "The same agent, loaded with `action_optimizer=<method>`; episodes from the same seeded start states.",
+            "",
+            "| source | d | method | return, mean ± std | CPU s per episode |",
+            "|---|---|---|---|---|",
+            *(
+                f"| {row['source']} | {row['action_dim']} | {row['method']} | {float(row['mean_return']):.1f} ± "  # type: ignore[arg-type]
+                f"{float(row['std_return']):.1f} | {float(row['cpu_seconds_per_episode']):.1f} |"  # type: ignore[arg-type]
+                for row in return_rows
+            ),
+        ]
     return write_report(args.output_dir / "action_optimizers.md", lines)
 
 

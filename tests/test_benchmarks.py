@@ -338,6 +338,31 @@ def test_action_optimizers_smoke_measures_every_method(tmp_path):
     assert "| random network (Hopper-v5 sizes) | 3 | cem |" in text
 
 
+def test_action_optimizers_measures_a_trained_agent_s_return_acting_through_each_method(tmp_path):
+    from sb3_qfunctional import QFunctionalTD3
+    from sb3_qfunctional.common.action_optimizers import CEMOptimizer, GradientAscentOptimizer
+
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, n_action_samples=100,
+                           n_bootstrap_samples=100, policy_kwargs=dict(net_arch=[16], bank_size=2000), seed=0)  # fmt: skip
+    model.learn(100)
+    path = str(tmp_path / "agent.zip")
+    model.save(path)
+    assert action_optimizers.load_agent(path, "Pendulum-v1").policy.action_optimizer is None
+    for name, optimizer_class in [("cem", CEMOptimizer), ("gradient", GradientAscentOptimizer)]:
+        loaded = action_optimizers.load_agent(path, "Pendulum-v1", action_optimizer=name)
+        assert isinstance(loaded.policy.action_optimizer, optimizer_class)
+    text = action_optimizers.main(
+        ["--smoke", "--returns-agent", path, "Pendulum-v1", "--episodes", "2", "--output-dir", str(tmp_path)]
+    ).read_text()
+    rows = read_csv(tmp_path / "action_optimizer_returns.csv")
+    assert list(rows[0]) == action_optimizers.RETURNS_COLUMNS.split(",")
+    assert [row["method"] for row in rows] == ["uniform", "cem", "gradient"]
+    for row in rows:
+        assert row["episodes"] == "2" and row["action_dim"] == "1"
+        assert -2000 < float(row["mean_return"]) <= 0 and float(row["cpu_seconds_per_episode"]) > 0  # Pendulum's range
+    assert f"| Pendulum-v1 agent {path} | 1 | gradient |" in text
+
+
 def test_mujoco_100k_smoke_writes_one_csv_row_per_run(tmp_path):
     from benchmarks import mujoco_100k
 
