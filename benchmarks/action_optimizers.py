@@ -25,9 +25,9 @@ A trained agent's coefficient network can replace the random one: ``--agent <mod
 collected by running its deterministic policy).
 
 Returns: ``--returns-agent <model.zip> <env id>`` evaluates a trained agent's deterministic policy over ``--episodes``
-episodes once per method, the same Q-functional acting through each (``load(path, action_optimizer=method)``; the
-agent was trained with whatever it was trained with). The episodes start from the same seeded states for every
-method. An agent with an action constraint keeps it, and the refinements it rejects fall back to the best feasible
+episodes once per method, the same Q-functional acting through each (``load(path, action_optimizer=method,
+action_optimizer_kwargs=None)``: the method's default settings, whatever the agent was trained with). The episodes
+start from the same seeded states for every method. An agent with an action constraint keeps it, and the refinements it rejects fall back to the best feasible
 sample, so this also measures constrained agents, which the quality table cannot (it maximises over the whole box).
 
 Writes ``action_optimizers.{md,csv}`` (and ``action_optimizer_returns.csv`` with ``--returns-agent``) to
@@ -160,7 +160,9 @@ def agent_returns(path: str, env_id: str, episodes: int) -> list[dict[str, objec
 
     rows = []
     for method in METHODS:
-        model = load_agent(path, env_id, action_optimizer=None if method == "uniform" else method)
+        # The optimizer's settings go too: an agent trained with one optimizer keeps no settings meant for it
+        optimizer = None if method == "uniform" else method
+        model = load_agent(path, env_id, action_optimizer=optimizer, action_optimizer_kwargs=None)
         env = make_vec_env(env_id, n_envs=1, seed=0)  # the same start states for every method
         start = time.process_time()
         returns, _ = evaluate_policy(model, env, n_eval_episodes=episodes, deterministic=True, return_episode_rewards=True)
@@ -245,7 +247,8 @@ def main(argv: list[str] | None = None) -> Path:
             "",
             f"## Returns: each trained agent acting through each method ({args.episodes} deterministic episodes)",
             "",
-            "The same agent, loaded with `action_optimizer=<method>`; episodes from the same seeded start states.",
+            "The same agent, loaded with `action_optimizer=<method>` (and its default settings); episodes from the same "
+            "seeded start states.",
             "",
             "| source | d | method | return, mean ± std | CPU s per episode |",
             "|---|---|---|---|---|",

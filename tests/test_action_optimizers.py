@@ -18,9 +18,10 @@ POLICY = dict(net_arch=[32, 32], bank_size=5000)
 
 
 @pytest.mark.parametrize("name", sorted(BASES))
-@pytest.mark.parametrize(("action_dim", "rank"), [(1, 1), (1, 4), (3, 3), (6, 2), (17, 3)])
-def test_closed_form_gradient_matches_autograd(name, action_dim, rank):
-    basis = BASES[name](action_dim, rank).double()
+@pytest.mark.parametrize(("action_dim", "rank", "scale_power"), [(1, 1, 2.0), (1, 4, 2.0), (3, 3, 2.0), (6, 2, 2.0),
+                                                                 (17, 3, 2.0), (3, 3, 0.0)])  # fmt: skip
+def test_closed_form_gradient_matches_autograd(name, action_dim, rank, scale_power):
+    basis = BASES[name](action_dim, rank, scale_power).double()
     basis.scale = basis.scale.double()
     coefficients = th.randn(4, basis.n_features, dtype=th.float64)
     actions = (th.rand(4, 6, action_dim, dtype=th.float64) * 2 - 1).requires_grad_(True)
@@ -29,6 +30,33 @@ def test_closed_form_gradient_matches_autograd(name, action_dim, rank):
     q_values, gradient = basis.value_and_gradient(coefficients, actions.detach())
     th.testing.assert_close(q_values, q_autograd.detach())
     th.testing.assert_close(gradient, gradient_autograd)
+
+
+def test_value_and_gradient_takes_float64_coefficients_with_a_float32_basis():
+    basis = BASES["legendre"](3, 3)
+    coefficients = th.randn(4, basis.n_features, dtype=th.float64)
+    actions = th.rand(4, 5, 3, dtype=th.float64) * 2 - 1
+    q_values, gradient = basis.value_and_gradient(coefficients, actions)
+    assert q_values.dtype == gradient.dtype == th.float64
+    expected = (basis.double()(actions) * coefficients.unsqueeze(1)).sum(dim=-1)
+    th.testing.assert_close(q_values, expected, rtol=1e-6, atol=1e-6)
+
+
+def test_a_basis_without_derivatives_builds_and_only_gradient_refinement_refuses_it():
+    from sb3_qfunctional.common.bases import ActionBasis
+
+    class SquareBasis(ActionBasis):  # a user's basis that declares no derivatives
+        name = "square"
+
+        def _unscaled_features(self, actions):  # type: ignore[no-untyped-def]
+            return th.cat([th.ones_like(actions[..., :1]), actions, actions**2], dim=-1)[..., : self.n_features]
+
+    basis = SquareBasis(1, 2)
+    assert basis(th.zeros(2, 1)).shape == (2, basis.n_features)
+    with pytest.raises(
+        NotImplementedError, match=r"SquareBasis does not define _derivative_terms.*action_optimizer='gradient'"
+    ):
+        basis.value_and_gradient(th.zeros(2, basis.n_features), th.zeros(2, 3, 1))
 
 
 def test_value_and_gradient_names_the_shapes_it_expects():

@@ -338,19 +338,27 @@ def test_action_optimizers_smoke_measures_every_method(tmp_path):
     assert "| random network (Hopper-v5 sizes) | 3 | cem |" in text
 
 
-def test_action_optimizers_measures_a_trained_agent_s_return_acting_through_each_method(tmp_path):
+def test_action_optimizers_measures_a_trained_agent_s_return_acting_through_each_method(tmp_path, monkeypatch):
     from sb3_qfunctional import QFunctionalTD3
     from sb3_qfunctional.common.action_optimizers import CEMOptimizer, GradientAscentOptimizer
 
+    # trained with an optimizer whose settings the other methods must not inherit
     model = QFunctionalTD3("QFPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, n_action_samples=100,
-                           n_bootstrap_samples=100, policy_kwargs=dict(net_arch=[16], bank_size=2000), seed=0)  # fmt: skip
+                           n_bootstrap_samples=100, policy_kwargs=dict(net_arch=[16], bank_size=2000), seed=0,
+                           action_optimizer="gradient", action_optimizer_kwargs=dict(n_starts=2))  # fmt: skip
     model.learn(100)
     path = str(tmp_path / "agent.zip")
     model.save(path)
-    assert action_optimizers.load_agent(path, "Pendulum-v1").policy.action_optimizer is None
-    for name, optimizer_class in [("cem", CEMOptimizer), ("gradient", GradientAscentOptimizer)]:
-        loaded = action_optimizers.load_agent(path, "Pendulum-v1", action_optimizer=name)
-        assert isinstance(loaded.policy.action_optimizer, optimizer_class)
+    acting = []  # what each evaluated model acts through
+    load_agent = action_optimizers.load_agent
+
+    def recording_load_agent(*args, **kwargs):  # type: ignore[no-untyped-def]
+        loaded = load_agent(*args, **kwargs)
+        if "action_optimizer" in kwargs:
+            acting.append(loaded.policy.action_optimizer)
+        return loaded
+
+    monkeypatch.setattr(action_optimizers, "load_agent", recording_load_agent)
     text = action_optimizers.main(
         ["--smoke", "--returns-agent", path, "Pendulum-v1", "--episodes", "2", "--output-dir", str(tmp_path)]
     ).read_text()
@@ -361,6 +369,9 @@ def test_action_optimizers_measures_a_trained_agent_s_return_acting_through_each
         assert row["episodes"] == "2" and row["action_dim"] == "1"
         assert -2000 < float(row["mean_return"]) <= 0 and float(row["cpu_seconds_per_episode"]) > 0  # Pendulum's range
     assert f"| Pendulum-v1 agent {path} | 1 | gradient |" in text
+    uniform, cem, gradient = acting
+    assert uniform is None and isinstance(cem, CEMOptimizer) and isinstance(gradient, GradientAscentOptimizer)
+    assert gradient.n_starts == GradientAscentOptimizer().n_starts  # the defaults, not the training's n_starts=2
 
 
 def test_mujoco_100k_smoke_writes_one_csv_row_per_run(tmp_path):

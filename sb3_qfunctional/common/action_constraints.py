@@ -238,6 +238,8 @@ def mask_rows(
     :param exempt: ``[B]`` bool, states whose candidates all count as feasible (terminal next states, whose value is
         not used: no action is taken there)
     :param observations: the states' observations, shown in the error message
+    :return: the masked table (a new tensor), and the candidates: ``candidates`` itself, not a copy, where no extra
+        draw was made (callers must not write to it)
     """
     mask = shared_mask(candidates)  # [B, K], the first draw
     if exempt is not None:

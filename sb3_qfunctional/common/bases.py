@@ -53,6 +53,8 @@ class ActionBasis(nn.Module):
     """
 
     name: str = ""
+    #: the factor of every integer weight of ``_derivative_terms``
+    derivative_factor: float = 1.0
     multi_indices: th.Tensor
     scale: th.Tensor
     derivative_columns: th.Tensor
@@ -71,12 +73,14 @@ class ActionBasis(nn.Module):
         self.register_buffer("multi_indices", indices, persistent=False)
         self.register_buffer("scale", self._expand_scale(scale), persistent=False)
         # The derivative map (``_derivative_terms``) as three aligned lists: dimension k and target feature g as one
-        # column index k * F + g of a [d * F] row, source feature f, weight w
+        # column index k * F + g of a [d * F] row, source feature f, weight w (an integer, exact in float32, times
+        # ``derivative_factor`` in the coefficients' dtype). None: a basis (a user's subclass) without one.
         terms = self._derivative_terms()
+        self.has_derivatives = terms is not None
+        terms = terms or []
         n_features = self.n_features
-        self.register_buffer(
-            "derivative_columns", th.tensor([k * n_features + g for k, _, g, _ in terms], dtype=th.long), persistent=False
-        )
+        columns = th.tensor([k * n_features + g for k, _, g, _ in terms], dtype=th.long)
+        self.register_buffer("derivative_columns", columns, persistent=False)
         self.register_buffer("derivative_sources", th.tensor([f for _, f, _, _ in terms], dtype=th.long), persistent=False)
         self.register_buffer("derivative_weights", th.tensor([w for *_, w in terms], dtype=th.float32), persistent=False)
 
@@ -135,10 +139,15 @@ class ActionBasis(nn.Module):
         :param coefficients: ``[B, n_features]``
         :return: ``[B, 1 + action_dim, n_features]``: ``Q``'s, then ``dQ / da_k``'s for each ``k``
         """
+        if not self.has_derivatives:
+            raise NotImplementedError(
+                f"{type(self).__name__} does not define _derivative_terms, which gradient refinement needs "
+                "(action_optimizer='gradient'); CEM and the uniform choice work without it"
+            )
         scaled = coefficients * self.scale  # [B, F]: the scaling folded into the coefficients
         batch_size = scaled.shape[0]
         derivatives = scaled.new_zeros(batch_size, self.action_dim * self.n_features)  # [B, d * F]
-        weights = self.derivative_weights.to(scaled.dtype)
+        weights = self.derivative_weights.to(scaled.dtype) * self.derivative_factor
         derivatives.index_add_(1, self.derivative_columns, scaled[:, self.derivative_sources] * weights)
         return th.cat([scaled.unsqueeze(1), derivatives.view(batch_size, self.action_dim, self.n_features)], dim=1)
 
@@ -149,19 +158,21 @@ class ActionBasis(nn.Module):
         :param actions: ``[B, M, action_dim]`` in ``[-1, 1]``
         :return: ``Q`` ``[B, M]`` and ``dQ / da`` ``[B, M, action_dim]``
         """
-        features = self._unscaled_features(actions.to(self.scale.dtype))  # [B, M, F]
+        features = self._unscaled_features(actions.to(gradient_coefficients.dtype))  # [B, M, F], as the coefficients
         both = features @ gradient_coefficients.transpose(1, 2)  # [B, M, 1 + d]
         return both[..., 0], both[..., 1:]
 
     def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
         raise NotImplementedError
 
-    def _derivative_terms(self) -> list[tuple[int, int, int, float]]:
+    def _derivative_terms(self) -> list[tuple[int, int, int, int]] | None:
         """
-        The partial derivatives of the unscaled features, as features: ``(k, f, g, w)`` for each term ``w * psi_g``
-        of ``d psi_f / d a_k`` (every term of every derivative; a feature constant in ``a_k`` has none).
+        The partial derivatives of the unscaled features, as features: ``(k, f, g, w)`` for each term
+        ``w * derivative_factor * psi_g`` of ``d psi_f / d a_k`` (every term of every derivative; a feature constant
+        in ``a_k`` has none), with ``w`` an integer. ``None`` (the default): not available, and gradient refinement
+        raises ``NotImplementedError``.
         """
-        raise NotImplementedError
+        return None
 
     def _feature_index(self) -> dict[tuple[int, ...], int]:
         """Multi-index -> its term's position (the first feature of that term)."""
@@ -223,7 +234,7 @@ class ProductBasis(ActionBasis):
             product = product * self._gather(table, slot)
         return product.T.reshape(*leading, self.n_terms)  # a transposed view for 2-D actions: the GEMM takes it as is
 
-    def _derivative_terms(self) -> list[tuple[int, int, int, float]]:
+    def _derivative_terms(self) -> list[tuple[int, int, int, int]] | None:
         # d/da_k prod_j p_{c_j}(a_j) = p'_{c_k}(a_k) prod_{j != k} p_{c_j}(a_j), and p'_n = sum_m w_{n,m} p_m (m < n):
         # the term with c_k replaced by m, which has a lower total degree and so is in the basis
         position = self._feature_index()
@@ -235,8 +246,8 @@ class ProductBasis(ActionBasis):
                     terms.append((k, term, position[target], weight))
         return terms
 
-    def _one_dimensional_derivative(self, degree: int) -> list[tuple[int, float]]:
-        """``p'_degree`` as ``sum_m w_m p_m``: the pairs ``(m, w_m)``."""
+    def _one_dimensional_derivative(self, degree: int) -> list[tuple[int, int]]:
+        """``p'_degree`` as ``sum_m w_m p_m``: the pairs ``(m, w_m)``, with integer weights."""
         raise NotImplementedError
 
 
@@ -257,8 +268,8 @@ class PolynomialBasis(ProductBasis):
             powers.append(powers[-1] * actions)
         return self._table(powers)
 
-    def _one_dimensional_derivative(self, degree: int) -> list[tuple[int, float]]:
-        return [(degree - 1, float(degree))] if degree > 0 else []  # d/da a^n = n a^(n-1)
+    def _one_dimensional_derivative(self, degree: int) -> list[tuple[int, int]]:
+        return [(degree - 1, degree)] if degree > 0 else []  # d/da a^n = n a^(n-1)
 
 
 class LegendreBasis(ProductBasis):
@@ -280,9 +291,9 @@ class LegendreBasis(ProductBasis):
             legendre.append(((2 * n + 1) * actions * legendre[n] - n * legendre[n - 1]) / (n + 1))
         return self._table(legendre)
 
-    def _one_dimensional_derivative(self, degree: int) -> list[tuple[int, float]]:
+    def _one_dimensional_derivative(self, degree: int) -> list[tuple[int, int]]:
         # P'_n = sum of (2m + 1) P_m over m = n - 1, n - 3, ... >= 0
-        return [(lower, float(2 * lower + 1)) for lower in range(degree - 1, -1, -2)]
+        return [(lower, 2 * lower + 1) for lower in range(degree - 1, -1, -2)]
 
 
 class FourierBasis(ActionBasis):
@@ -299,6 +310,7 @@ class FourierBasis(ActionBasis):
 
     name = "fourier"
     action_range: float = 2.0
+    derivative_factor = math.pi / action_range
 
     def _expand_scale(self, scale: th.Tensor) -> th.Tensor:
         return th.cat([scale, scale])
@@ -311,14 +323,14 @@ class FourierBasis(ActionBasis):
         phases = actions @ self._frequencies(actions.dtype).T  # [..., n_terms]
         return th.cat([th.cos(phases), th.sin(phases)], dim=-1)
 
-    def _derivative_terms(self) -> list[tuple[int, int, int, float]]:
-        # d cos(w . a) / da_k = -w_k sin(w . a) and d sin(w . a) / da_k = w_k cos(w . a), with w = pi / L * c
+    def _derivative_terms(self) -> list[tuple[int, int, int, int]] | None:
+        # d cos(w . a) / da_k = -w_k sin(w . a) and d sin(w . a) / da_k = w_k cos(w . a), with w = pi / L * c: the
+        # integer weights are -c_k and c_k, times derivative_factor = pi / L
         n_terms, terms = self.n_terms, []
         for term, exponents in enumerate(self.multi_indices.tolist()):
             for k, exponent in enumerate(exponents):
                 if exponent:
-                    frequency = math.pi / self.action_range * exponent
-                    terms += [(k, term, n_terms + term, -frequency), (k, n_terms + term, term, frequency)]
+                    terms += [(k, term, n_terms + term, -exponent), (k, n_terms + term, term, exponent)]
         return terms
 
 
