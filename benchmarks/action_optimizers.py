@@ -27,8 +27,9 @@ collected by running its deterministic policy).
 Returns: ``--returns-agent <model.zip> <env id>`` evaluates a trained agent's deterministic policy over ``--episodes``
 episodes once per method, the same Q-functional acting through each (``load(path, action_optimizer=method,
 action_optimizer_kwargs=None)``: the method's default settings, whatever the agent was trained with). The episodes
-start from the same seeded states for every method. An agent with an action constraint keeps it, and the refinements it rejects fall back to the best feasible
-sample, so this also measures constrained agents, which the quality table cannot (it maximises over the whole box).
+start from the same seeded states for every method. An agent with an action constraint keeps it, and the
+refinements it rejects fall back to the best feasible sample, so this also measures constrained agents, which the
+quality table cannot (it maximises over the whole box).
 
 Writes ``action_optimizers.{md,csv}`` (and ``action_optimizer_returns.csv`` with ``--returns-agent``) to
 ``--output-dir``.
