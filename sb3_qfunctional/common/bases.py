@@ -174,10 +174,6 @@ class ActionBasis(nn.Module):
         """
         return None
 
-    def _feature_index(self) -> dict[tuple[int, ...], int]:
-        """Multi-index -> its term's position (the first feature of that term)."""
-        return {tuple(index): term for term, index in enumerate(self.multi_indices.tolist())}
-
     def extra_repr(self) -> str:
         return f"action_dim={self.action_dim}, rank={self.rank}, scale_power={self.scale_power}, n_features={self.n_features}"
 
@@ -193,19 +189,15 @@ class ProductBasis(ActionBasis):
     """
 
     factor_rows: th.Tensor
-    factor_dims: th.Tensor
 
     def __init__(self, action_dim: int, rank: int = 3, scale_power: float = 2.0):
         super().__init__(action_dim, rank, scale_power)
         rows = th.zeros(self.n_terms, self.rank, dtype=th.long)  # row 0 is p_0(a_0) = 1: the padding
-        dims = th.zeros(self.n_terms, self.rank, dtype=th.long)
         for term, exponents in enumerate(self.multi_indices.tolist()):
             factors = [(dim, degree) for dim, degree in enumerate(exponents) if degree > 0]
             for slot, (dim, degree) in enumerate(factors):
                 rows[term, slot] = dim * (self.rank + 1) + degree  # row of p_degree(a_dim) in the table
-                dims[term, slot] = dim
         self.register_buffer("factor_rows", rows, persistent=False)  # [n_terms, rank]
-        self.register_buffer("factor_dims", dims, persistent=False)  # [n_terms, rank]
 
     def _one_dimensional(self, actions: th.Tensor) -> th.Tensor:
         """
@@ -237,9 +229,10 @@ class ProductBasis(ActionBasis):
     def _derivative_terms(self) -> list[tuple[int, int, int, int]] | None:
         # d/da_k prod_j p_{c_j}(a_j) = p'_{c_k}(a_k) prod_{j != k} p_{c_j}(a_j), and p'_n = sum_m w_{n,m} p_m (m < n):
         # the term with c_k replaced by m, which has a lower total degree and so is in the basis
-        position = self._feature_index()
+        multi_indices = self.multi_indices.tolist()
+        position = {tuple(exponents): term for term, exponents in enumerate(multi_indices)}  # multi-index -> feature
         terms = []
-        for term, exponents in enumerate(self.multi_indices.tolist()):
+        for term, exponents in enumerate(multi_indices):
             for k, degree in enumerate(exponents):
                 for lower, weight in self._one_dimensional_derivative(degree):
                     target = (*exponents[:k], lower, *exponents[k + 1 :])
