@@ -184,10 +184,11 @@ class ProductBasis(ActionBasis):
 
     A term of total degree ``<= rank`` has at most ``rank`` non-constant factors, so each term is built from those
     factors alone ("slots"; a term with fewer is padded with a constant 1), not from a product over all ``d``
-    dimensions: ``rank`` row gathers of ``[n_terms, N]`` from a ``[d * (rank + 1), N]`` table of 1-D values, whatever
-    ``d`` is (Humanoid: 3 factors per term instead of 17).
+    dimensions: one row gather of ``[rank * n_terms, N]`` from a ``[d * (rank + 1), N]`` table of 1-D values, then a
+    product over the slots, whatever ``d`` is (Humanoid: 3 factors per term instead of 17).
     """
 
+    #: the table row of each term's factor in each slot, slot-major: ``[rank * n_terms]``
     factor_rows: th.Tensor
 
     def __init__(self, action_dim: int, rank: int = 3, scale_power: float = 2.0):
@@ -197,7 +198,8 @@ class ProductBasis(ActionBasis):
             factors = [(dim, degree) for dim, degree in enumerate(exponents) if degree > 0]
             for slot, (dim, degree) in enumerate(factors):
                 rows[term, slot] = dim * (self.rank + 1) + degree  # row of p_degree(a_dim) in the table
-        self.register_buffer("factor_rows", rows, persistent=False)  # [n_terms, rank]
+        # slot-major, so that one index_select gathers every slot's factors as rank whole blocks of rows
+        self.register_buffer("factor_rows", rows.T.reshape(-1), persistent=False)  # [rank * n_terms]
 
     def _one_dimensional(self, actions: th.Tensor) -> th.Tensor:
         """
@@ -214,16 +216,11 @@ class ProductBasis(ActionBasis):
         stacked = th.stack(rows, dim=1)  # [d, rank + 1, N]
         return stacked.view(self.action_dim * (self.rank + 1), -1)
 
-    def _gather(self, table: th.Tensor, slot: int) -> th.Tensor:
-        """The factor in ``slot`` of every term: ``[n_terms, N]`` (whole rows, so a fast copy)."""
-        return table.index_select(0, self.factor_rows[:, slot])
-
     def _unscaled_features(self, actions: th.Tensor) -> th.Tensor:
         leading = actions.shape[:-1]
         table = self._one_dimensional(actions.reshape(-1, self.action_dim).T)
-        product = self._gather(table, 0)  # [n_terms, N]
-        for slot in range(1, self.rank):
-            product = product * self._gather(table, slot)
+        factors = table.index_select(0, self.factor_rows).view(self.rank, self.n_terms, -1)  # whole rows: a fast copy
+        product = factors.prod(dim=0)  # [n_terms, N]: few ops, which is what a small batch (acting) pays for
         return product.T.reshape(*leading, self.n_terms)  # a transposed view for 2-D actions: the GEMM takes it as is
 
     def _derivative_terms(self) -> list[tuple[int, int, int, int]] | None:
