@@ -346,9 +346,10 @@ def test_a_restricted_bank_smaller_than_a_draw_warns_and_an_empty_set_without_a_
         def __call__(self, actions, observations):
             return (actions > 0.98).all(dim=1)
 
-    with pytest.warns(UserWarning, match="draws repeat actions"):
+    with pytest.warns(UserWarning, match="draws repeat actions") as caught:
         QFunctionalTD3("QFPolicy", QuadraticBandit(), action_constraint=Tiny(), policy_kwargs=dict(bank_size=100_000),
                        **SMALL)  # fmt: skip
+    assert caught[0].filename == __file__  # the user's line, not SB3's set-up that builds the policy
     with pytest.raises(ValueError, match="admits none of 65536 uniform actions"):
         QFunctionalTD3(
             "QFPolicy",

@@ -1,5 +1,7 @@
 """CrossQ's critic tricks on the Q-functionals: normalisation layers, no target network, SB3's net_arch dict form."""
 
+import re
+import warnings
 import zipfile
 
 import pytest
@@ -9,6 +11,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
 from sb3_qfunctional.common import off_policy
+from sb3_qfunctional.common.policies import QFunctionalPolicy
 from sb3_qfunctional.common.torch_layers import EnsembleBatchRenorm, EnsembleLayerNorm, EnsembleMLP
 from tests.envs import QuadraticBandit
 
@@ -163,13 +166,31 @@ def test_normalization_kwargs_reach_the_layers():
     assert layers and all(layer.momentum == 0.5 and layer.warmup_steps == 7 for layer in layers)
 
 
-def test_sb3s_actor_critic_net_arch_is_accepted_with_a_warning_for_the_actor():
-    with pytest.warns(UserWarning, match=r"net_arch\['pi'\].*ignored.*no actor"):
-        model = QFunctionalTD3("QFPolicy", QuadraticBandit(), policy_kwargs=dict(net_arch=dict(pi=[64], qf=[48, 24])), **FAST)
+@pytest.mark.parametrize("algorithm", [QFunctionalTD3, QFunctional])
+def test_sb3s_actor_critic_net_arch_is_accepted_with_a_warning_for_the_actor(algorithm, tmp_path):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = algorithm("QFPolicy", QuadraticBandit(), policy_kwargs=dict(net_arch=dict(pi=[64], qf=[48, 24])), **FAST)
+    actor_warnings = [w for w in caught if re.search(r"net_arch\['pi'\].*ignored.*no actor", str(w.message))]
+    assert len(actor_warnings) == 1, [str(w.message) for w in caught]  # once, not again from the policy SB3 builds
+    assert actor_warnings[0].filename == __file__  # it points at the user's line
     assert model.policy.net_arch == [48, 24]
     assert [layer.out_features for layer in model.policy.q_net.coefficient_net.layers][:2] == [48, 24]
-    model = QFunctional("QFPolicy", QuadraticBandit(), policy_kwargs=dict(net_arch=dict(qf=[16])), **FAST)  # no pi: silent
+    model.save(tmp_path / "model")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        loaded = algorithm.load(tmp_path / "model")
+    assert not [w for w in caught if "net_arch['pi']" in str(w.message)]  # warned when built, not on every load
+    assert loaded.policy.net_arch == [48, 24]
+    model = algorithm("QFPolicy", QuadraticBandit(), policy_kwargs=dict(net_arch=dict(qf=[16])), **FAST)  # no pi: silent
     assert model.policy.net_arch == [16]
+
+
+def test_a_policy_built_by_hand_warns_about_an_actor_at_the_callers_line():
+    env = QuadraticBandit()
+    with pytest.warns(UserWarning, match=r"net_arch\['pi'\]") as caught:
+        QFunctionalPolicy(env.observation_space, env.action_space, lambda _: 1e-3, net_arch=dict(pi=[8], qf=[8]))
+    assert caught[0].filename == __file__
 
 
 @pytest.mark.parametrize(

@@ -405,7 +405,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
             "action_constraint": self.action_constraint,
         }
         try:
-            super()._setup_model()
+            with warnings.catch_warnings():
+                # __init__'s check has warned once, at the user's line, about an ignored net_arch['pi']: the policy
+                # that SB3 builds here (and that load() rebuilds) would repeat it
+                warnings.filterwarnings("ignore", message=r"net_arch\['pi'\]", category=UserWarning)
+                super()._setup_model()
         finally:
             self.policy_kwargs = user_policy_kwargs
         self._set_observation_unnormalizer()

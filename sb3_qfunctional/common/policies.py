@@ -32,7 +32,7 @@ from sb3_qfunctional.common.action_optimizers import ActionOptimizer, make_actio
 from sb3_qfunctional.common.bases import ActionBasis, evaluate_paired, evaluate_per_state, evaluate_shared, make_basis
 from sb3_qfunctional.common.selection import boltzmann_index, greedy_index
 from sb3_qfunctional.common.torch_layers import NORMALIZATIONS, EnsembleMLP
-from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int
+from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int, user_stacklevel
 from sb3_qfunctional.envs.constraints import ActionConstraint
 
 DEFAULT_BASIS = "legendre"
@@ -115,7 +115,7 @@ def check_network(net_arch: Any, activation_fn: Any) -> list[int]:
                 f"net_arch['pi']={net_arch['pi']} is ignored: a Q-functional has no actor network; "
                 f"net_arch['qf']={net_arch['qf']} sizes the coefficient networks",
                 UserWarning,
-                stacklevel=3,
+                stacklevel=user_stacklevel(),
             )
         net_arch = net_arch["qf"]
     if not isinstance(net_arch, list | tuple):
@@ -403,7 +403,7 @@ class QFunctionalPolicy(BasePolicy):
                 f"n_action_samples={self.n_action_samples} drawn at once: draws repeat actions. Raise bank_memory_mb "
                 "(or bank_size)",
                 UserWarning,
-                stacklevel=4,
+                stacklevel=user_stacklevel(),
             )
 
     @property

@@ -1,6 +1,8 @@
 """Argument checks shared by the package: a clear ``ValueError`` instead of a traceback from deep inside torch."""
 
 import math
+import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,3 +34,24 @@ def check_bool(name: str, value: Any) -> bool:
     if not isinstance(value, bool | np.bool_):
         raise ValueError(f"{name} must be True or False, got {value!r}")
     return bool(value)
+
+
+def _is_library_frame(filename: str) -> bool:
+    """Whether a frame's file is this package's or Stable-Baselines3's (which builds the policy for an algorithm)."""
+    import stable_baselines3
+
+    folders = (Path(__file__).resolve().parent.parent, Path(stable_baselines3.__file__).resolve().parent)
+    path = Path(filename).resolve()
+    return any(path.is_relative_to(folder) for folder in folders)
+
+
+def user_stacklevel() -> int:
+    """
+    The ``stacklevel`` that makes a ``warnings.warn`` in the calling function point at the first frame outside this
+    package and Stable-Baselines3: the user's line, however deep (algorithm, base class, SB3's set-up, the policy)
+    the warning is made.
+    """
+    frame, level = sys._getframe(1), 1  # the function about to warn is level 1
+    while frame.f_back is not None and _is_library_frame(frame.f_code.co_filename):
+        frame, level = frame.f_back, level + 1
+    return level
