@@ -142,7 +142,7 @@ def test_the_power_limit_refuses_envs_whose_observation_layout_it_does_not_know(
 def test_bad_constraint_outputs_are_clear_errors_naming_the_shapes():
     with pytest.raises(ValueError, match=r"torch bool tensor of shape \[K\] = \[5\] or \[B, K\] = \[2, 5\], got a ndarray"):
         check_mask(np.ones(5, dtype=bool), 5, 2)
-    with pytest.raises(ValueError, match=r"bool tensor .* got dtype torch.float32"):
+    with pytest.raises(ValueError, match=r"mask\) of shape \[K\] = \[5\] or \[B, K\] = \[2, 5\], got dtype torch.float32"):
         check_mask(th.ones(5), 5, 2)
     with pytest.raises(ValueError, match=r"shape \[K\] = \[5\] .* or \[B, K\] = \[2, 5\] .* got \[5, 2\]"):
         check_mask(th.ones(5, 2, dtype=th.bool), 5, 2)

@@ -46,7 +46,11 @@ def check_mask(mask: Any, n_actions: int, batch_size: int) -> th.Tensor:
             f"[{batch_size}, {n_actions}], got a {type(mask).__name__}"
         )
     if mask.dtype != th.bool:
-        raise ValueError(f"An action constraint must return a bool tensor (the feasibility mask), got dtype {mask.dtype}")
+        raise ValueError(
+            f"An action constraint must return a bool tensor (the feasibility mask) of shape [K] = [{n_actions}] or "
+            f"[B, K] = [{batch_size}, {n_actions}], got dtype {mask.dtype} and shape {list(mask.shape)} "
+            "(a comparison such as `actions.norm(dim=1) <= 1` gives a bool tensor)"
+        )
     if tuple(mask.shape) == (n_actions,):
         return mask.expand(batch_size, n_actions)
     if tuple(mask.shape) == (batch_size, n_actions):
