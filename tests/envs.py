@@ -26,3 +26,16 @@ class QuadraticBandit(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         reward = -float(np.sum((np.asarray(action) - self.target) ** 2))
         return np.full(3, 0.5, dtype=np.float32), reward, True, False, {}
+
+
+class DictObservation(gym.ObservationWrapper):
+    """An env's Box observation as ``{"state": observation, "bias": [1.5]}``: Dict observations with Box entries."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        box = env.observation_space
+        assert isinstance(box, spaces.Box)
+        self.observation_space = spaces.Dict({"state": box, "bias": spaces.Box(1.0, 2.0, shape=(1,), dtype=np.float32)})
+
+    def observation(self, observation: np.ndarray) -> dict[str, np.ndarray]:
+        return {"state": observation, "bias": np.full(1, 1.5, dtype=np.float32)}

@@ -15,7 +15,7 @@ from sb3_qfunctional.common import action_constraints
 from sb3_qfunctional.common.policies import QFunctionalPolicy
 from sb3_qfunctional.common.selection import boltzmann_entropy, soft_value, top_n_mean
 from sb3_qfunctional.envs import ActionConstraintWrapper, HypersphereUnion
-from tests.envs import QuadraticBandit
+from tests.envs import DictObservation, QuadraticBandit
 
 SMALL = dict(learning_starts=60, batch_size=16, n_action_samples=200, n_bootstrap_samples=200, seed=0)
 
@@ -58,6 +58,8 @@ def raising_env(constraint, n_envs, vec_normalize):
 ALGORITHMS = {
     "td3_greedy_noise": (QFunctionalTD3, dict(exploration_noise=0.5)),
     "td3_gradient_refined": (QFunctionalTD3, dict(exploration_noise=0.5, action_optimizer="gradient")),
+    "td3_cem_refined": (QFunctionalTD3, dict(exploration_noise=0.5, action_optimizer="cem")),
+    "hard_greedy_noise": (QFunctional, dict(exploration_noise=0.5)),
     "soft_boltzmann": (QFunctional, dict(ent_coef=0.1)),
 }
 
@@ -73,6 +75,31 @@ def test_every_action_sent_to_the_env_is_feasible(constraint, algorithm, wrappin
     model.learn(200)  # warm-up, then acting with noise or Boltzmann draws: the env raises on any infeasible one
     evaluate_policy(model, env, n_eval_episodes=1)  # deterministic predict
     model.predict(env.reset(), deterministic=False)
+    assert sum(env.get_attr("n_violations")) == 0 and sum(env.get_attr("n_steps")) > 200
+
+
+class DictSpeedLimit:
+    """``SpeedLimit`` on ``DictObservation(Pendulum)``: the angular velocity comes from the ``"state"`` entry."""
+
+    def __call__(self, actions, observations):
+        assert isinstance(observations, dict) and set(observations) == {"state", "bias"}
+        assert (observations["bias"] >= 1.0).all()  # the env's own units (its space), not VecNormalize's (about 0)
+        return SpeedLimit()(actions, observations["state"])
+
+
+@pytest.mark.parametrize("algorithm", ["td3_greedy_noise", "hard_greedy_noise", "soft_boltzmann"])
+@pytest.mark.parametrize("vec_normalize", [True, False], ids=["vec_normalize", "raw"])
+def test_dict_observations_reach_the_constraint_in_the_envs_units(algorithm, vec_normalize):
+    def make():
+        return ActionConstraintWrapper(DictObservation(gym.make("Pendulum-v1")), DictSpeedLimit(), "raise")
+
+    env = make_vec_env(make, n_envs=2)
+    env = VecNormalize(env) if vec_normalize else env
+    algorithm_class, kwargs = ALGORITHMS[algorithm]
+    model = algorithm_class("MultiInputPolicy", env, **SMALL, **kwargs)
+    assert model.policy.masks_candidates
+    model.learn(200)
+    evaluate_policy(model, env, n_eval_episodes=1)
     assert sum(env.get_attr("n_violations")) == 0 and sum(env.get_attr("n_steps")) > 200
 
 
@@ -95,6 +122,14 @@ def linear_q_model(constraint, algorithm_class=QFunctionalTD3, **kwargs):
     return model, slope
 
 
+class NonPositivePerState(NonPositive):
+    """``NonPositive``, given as a ``[B, K]`` mask: the algorithm cannot filter its bank and masks every draw."""
+
+    def __call__(self, actions, observations):
+        return super().__call__(actions, observations).expand(observations.shape[0], -1)
+
+
+@pytest.mark.parametrize("constraint", [NonPositive, NonPositivePerState], ids=["bank_filtered", "masked_per_state"])
 @pytest.mark.parametrize(
     ("algorithm_class", "kwargs"),
     [
@@ -102,16 +137,19 @@ def linear_q_model(constraint, algorithm_class=QFunctionalTD3, **kwargs):
         (QFunctional, {}),  # max
         (QFunctional, dict(ent_coef=0.05)),  # soft value
         (QFunctionalTD3, dict(action_optimizer="gradient", action_optimizer_kwargs=dict(refine_targets=True))),
+        (QFunctionalTD3, dict(action_optimizer="cem", action_optimizer_kwargs=dict(refine_targets=True))),
     ],
-    ids=["top_n", "max", "soft", "refined_targets"],
+    ids=["top_n", "max", "soft", "gradient_refined_targets", "cem_refined_targets"],
 )
-def test_targets_bootstrap_only_from_feasible_candidates(algorithm_class, kwargs):
+def test_targets_bootstrap_only_from_feasible_candidates(algorithm_class, kwargs, constraint):
     """Q is large only where actions are infeasible (a > 0): no target may reach it."""
-    model, slope = linear_q_model(NonPositive(), algorithm_class, **kwargs)
+    model, slope = linear_q_model(constraint(), algorithm_class, **kwargs)
+    assert model.policy.masks_candidates == (constraint is NonPositivePerState)
     n_critics = model.policy.n_critics
     next_coefficients = (100 * slope).expand(n_critics, 8, -1).contiguous()  # [n_critics, 8, F]
     temperature = model._current_temperature()
-    values = model._next_state_values(next_coefficients, temperature)
+    observations = th.full((8, 3), 0.5)
+    values = model._next_state_values(next_coefficients, temperature, observations, [])
     assert (values <= 1e-4).all(), values  # Q <= 0 on the feasible half, up to the soft value's log-mean
     unconstrained, _ = linear_q_model(None, algorithm_class, **kwargs)
     assert (unconstrained._next_state_values(next_coefficients, temperature) > 50).all()  # and it is there to reach
@@ -127,6 +165,17 @@ def test_targets_mask_each_next_state_with_its_own_feasible_set():
     values = model._next_state_values(coefficients, None, observations, counts)
     assert (values <= 1e-4).all() and (values > -10).all()
     assert counts and (counts[0] > 0).all() and (counts[0] < model.n_bootstrap_samples).all()
+
+
+def test_the_feasible_fraction_of_masked_draws_is_logged_over_non_terminal_next_states():
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint=SignedByObservation(), **SMALL)
+    assert model.policy.masks_candidates and model.policy.bank_feasible_fraction is None
+    model.learn(100)  # a[0] * cos(theta) <= 0: half of the box is feasible in every state
+    assert 0.4 < model.logger.name_to_value["train/feasible_fraction"] < 0.6
+    assert "train/bank_feasible_fraction" not in model.logger.name_to_value
+    bandit = QFunctionalTD3("QFPolicy", QuadraticBandit(), action_constraint=SignedByObservation(), **SMALL)
+    bandit.learn(100)  # one-step episodes: every next state is terminal, and counts every candidate as feasible
+    assert "train/feasible_fraction" not in bandit.logger.name_to_value
 
 
 def test_a_state_independent_constraint_filters_the_bank_once_and_acting_never_masks():
@@ -156,13 +205,14 @@ def test_without_a_bank_a_state_independent_constraint_masks_each_draw():
     assert (actions <= 0).all()
 
 
+@pytest.mark.parametrize("algorithm", [QFunctionalTD3, QFunctional])
 @pytest.mark.parametrize("constraint", [pendulum_hyperspheres, SpeedLimit], ids=["state_independent", "state_dependent"])
-def test_save_load_keeps_the_constraint_and_predict_respects_it(tmp_path, constraint):
+def test_save_load_keeps_the_constraint_and_predict_respects_it(tmp_path, constraint, algorithm):
     env = gym.make("Pendulum-v1")
-    model = QFunctionalTD3("QFPolicy", env, action_constraint=constraint(), **SMALL)
+    model = algorithm("QFPolicy", env, action_constraint=constraint(), **SMALL)
     model.learn(80)
     model.save(tmp_path / "model")
-    loaded = QFunctionalTD3.load(tmp_path / "model")  # no env
+    loaded = algorithm.load(tmp_path / "model")  # no env
     assert type(loaded.action_constraint) is type(model.action_constraint)
     assert th.equal(loaded.policy.deterministic_candidates, model.policy.deterministic_candidates)
     observations = np.stack([env.observation_space.sample() for _ in range(64)])

@@ -134,11 +134,12 @@ def test_the_joint_pass_concatenates_dict_observations():
     assert joint["a"].shape == (4, 3) and joint["b"][:2].eq(1).all() and joint["b"][2:].eq(0).all()
 
 
+@pytest.mark.parametrize("algorithm", [QFunctionalTD3, QFunctional])
 @pytest.mark.parametrize("normalization", [None, "layer_norm", "batch_renorm"])
 @pytest.mark.parametrize("target_network", [True, False])
-def test_each_critic_option_survives_save_load(normalization, target_network, tmp_path):
+def test_each_critic_option_survives_save_load(algorithm, normalization, target_network, tmp_path):
     env = make_vec_env(QuadraticBandit, n_envs=2, seed=0)
-    model = QFunctionalTD3(
+    model = algorithm(
         "QFPolicy", env, seed=0, target_network=target_network, policy_kwargs=fast_policy(normalization=normalization),
         **FAST,
     )  # fmt: skip
@@ -146,7 +147,7 @@ def test_each_critic_option_survives_save_load(normalization, target_network, tm
     obs = th.rand(5, 3).numpy()
     action, _ = model.predict(obs, deterministic=True)
     model.save(tmp_path / "model")
-    loaded = QFunctionalTD3.load(tmp_path / "model", env=env)
+    loaded = algorithm.load(tmp_path / "model", env=env)
     assert loaded.policy.normalization == normalization and loaded.target_network is target_network
     th.testing.assert_close(loaded.predict(obs, deterministic=True)[0], action)
     if normalization == "batch_renorm":

@@ -592,9 +592,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
             self.logger.record("train/target_q_mean", float(host[2]))
         if self.policy.bank_feasible_fraction is not None:
             self.logger.record("train/bank_feasible_fraction", self.policy.bank_feasible_fraction)
-        if feasible_counts:  # of the first draw and any extra ones, over the batches' next states
-            feasible_fraction = th.cat(feasible_counts).float().mean() / self.n_bootstrap_samples
-            self.logger.record("train/feasible_fraction", feasible_fraction.item())
+        if feasible_counts:  # of the first draw and any extra ones, over the batches' non-terminal next states
+            feasible_fraction = (th.cat(feasible_counts).nanmean() / self.n_bootstrap_samples).item()
+            if not math.isnan(feasible_fraction):  # NaN: every next state was terminal
+                self.logger.record("train/feasible_fraction", feasible_fraction)
         if entropies:
             self.logger.record("train/entropy", th.stack(entropies).mean().item())
             self.logger.record("train/ent_coef", th.stack(ent_coefs).mean().item())
@@ -685,7 +686,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         :param next_coefficients: ``[n_critics, B, F]``
         :param next_observations: the next states in the env's units, for a state-dependent constraint
         :param feasible_counts: a list that receives each state's number of feasible sampled candidates ``[B]``
-            (masked draws only), for the log
+            (masked draws only; float, NaN for a terminal next state), for the log
         :param terminal: ``[B]`` bool, the terminal next states: their value is not used, and a constraint that admits
             no action there is no error
         :param candidates: the shared candidates and their features (``None``: ``n_bootstrap_samples`` drawn here)
@@ -701,8 +702,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
                 next_coefficients, actions, next_q_values, next_observations, "n_bootstrap_samples", exempt=terminal
             )  # -inf where infeasible: [n_critics, B, K'], [K', d], [B]
             next_q_values, actions, n_feasible = masked.q_values, masked.candidates, masked.n_feasible
-            if feasible_counts is not None:
-                feasible_counts.append(n_feasible)
+            if feasible_counts is not None:  # terminal next states count every candidate: not in the log
+                counts = n_feasible.float()
+                feasible_counts.append(counts if terminal is None else counts.masked_fill(terminal, th.nan))
         optimizer = self.policy.action_optimizer
         if optimizer is not None and optimizer.refine_targets:
             # Refined for the mean of the critics (the Q of their mean coefficients), as acting is
