@@ -1,6 +1,6 @@
 """
 The paper's exact settings (Table 2 and the authors' configuration file) in Python, one step away whatever the class
-defaults become:
+defaults become::
 
     from sb3_qfunctional import QFunctionalTD3, paper
 
