@@ -59,6 +59,7 @@ import numpy as np
 
 from sb3_qfunctional.common.checkpoints import Checkpoint, find_checkpoint
 from sb3_qfunctional.reporting import command_line, library_versions, machine_description, save_figure, write_report
+from sb3_qfunctional.run_identity import yaml_entry_digest
 
 DEFAULT_LOG_FOLDER = Path("logs/compare")
 DEFAULT_OUTPUT_DIR = Path("benchmarks/results")
@@ -248,25 +249,6 @@ class Run:
         return {"yaml_entry_sha256": yaml_entry_digest(self.variant.yaml_file(), self.env_id), "sb3_qfunctional": __version__}
 
 
-def yaml_entry_digest(yaml_file: Path, env_id: str) -> str:
-    """
-    The hash (16 hex digits) of the entry of ``yaml_file`` that RL Zoo trains ``env_id`` with: the env's own entry,
-    else ``default`` (the zoo's rule). ``"none"`` when the file does not exist; the whole file's hash when it has
-    neither entry (the zoo then stops with its own error).
-    """
-    if not yaml_file.is_file():
-        return "none"
-    import yaml
-
-    with open(yaml_file) as handle:
-        entries = yaml.load(handle, Loader=yaml.UnsafeLoader)  # the zoo's loader (entries may hold python tags)
-    entry = next((entries[key] for key in (env_id, "default") if isinstance(entries, dict) and key in entries), None)
-    if entry is None:
-        return hashlib.sha256(yaml_file.read_bytes()).hexdigest()[:16]
-    text = json.dumps(entry, sort_keys=True, default=repr)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
 def _read_record(folder: Path) -> dict[str, Any]:
     try:
         return dict(json.loads((folder / "run.json").read_text()))
@@ -412,7 +394,7 @@ def resumable_checkpoint(run: Run) -> Checkpoint | None:
     saved by the same command line, YAML contents and package version), when the last attempt was killed (no
     ``run.json``, or one that says a signal stopped it). None after an error, or when there is no such checkpoint.
     """
-    from sb3_qfunctional.experiment_manager import resumable, run_identity
+    from sb3_qfunctional.run_identity import legacy_run_identity, resumable, run_identity
 
     if run.returncode is not None and run.returncode >= 0:
         return None
@@ -420,8 +402,9 @@ def resumable_checkpoint(run: Run) -> Checkpoint | None:
     if checkpoint is None:
         return None
     yaml_file = run.variant.yaml_file()  # the --conf-file of the command, when it exists (train_command)
-    identity = run_identity(run.command[4:], str(yaml_file) if yaml_file.is_file() else None)  # after "... zoo train"
-    return checkpoint if resumable(checkpoint, identity) else None
+    arguments, config = run.command[4:], str(yaml_file) if yaml_file.is_file() else None  # after "... zoo train"
+    identities = run_identity(arguments, config, run.env_id), legacy_run_identity(arguments, config)
+    return checkpoint if resumable(checkpoint, *identities) else None
 
 
 def _train(run: Run, resume: bool = True) -> Run:

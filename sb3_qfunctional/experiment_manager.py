@@ -5,10 +5,11 @@ With ``--save-freq N``, a run saves, every N steps, a checkpoint to resume from 
 with its optimizers and entropy coefficient, the replay buffer, the ``VecNormalize`` statistics, the random states,
 the evaluations so far), besides the zoo's own ``rl_model_<steps>_steps.zip`` snapshots. Running the same command
 again after the process was killed (SIGKILL included) resumes the newest run folder of that env from its last
-complete checkpoint, when that checkpoint was saved by the same command line with the same YAML file contents and
-package version: the step counter goes on from the checkpoint, the run ends at the requested number of steps, and
-``evaluations.npz`` and the monitor files hold each evaluation and episode once, on one clock. Otherwise a new run
-folder starts, and the old one and its checkpoint are left alone. A run that finishes removes its checkpoint.
+complete checkpoint, when that checkpoint was saved by the same command line with the same YAML entry for the env
+and the same package version (``sb3_qfunctional.run_identity``; editing another env's entry changes nothing): the
+step counter goes on from the checkpoint, the run ends at the requested number of steps, and ``evaluations.npz`` and
+the monitor files hold each evaluation and episode once, on one clock. Otherwise a new run folder starts, and the old
+one and its checkpoint are left alone. A run that finishes removes its checkpoint.
 
 Not restored: the episode in progress at the checkpoint (the env is reset), the env's own random state, and the
 ``best_model.zip`` of an evaluation made after the checkpoint by the killed attempt (it stays on disk). TensorBoard
@@ -16,7 +17,6 @@ logs of the steps between the checkpoint and the kill are written again by the r
 ``-i``/``--trained-agent``, ``--optimize`` or ARS do not resume.
 """
 
-import hashlib
 import json
 import sys
 import time
@@ -36,22 +36,7 @@ from sb3_qfunctional.common.checkpoints import (
     restore,
     truncate_monitor_files,
 )
-
-
-def run_identity(command: list[str], config: str | None) -> dict[str, Any]:
-    """
-    What a checkpoint must have been saved by to be resumed: the ``train`` command line (the arguments after
-    ``train``), the contents of its YAML file, and the package version.
-    """
-    from sb3_qfunctional import __version__
-
-    digest = hashlib.sha256(Path(config).read_bytes()).hexdigest()[:16] if config and Path(config).is_file() else None
-    return {"command": list(command), "conf_sha256": digest, "sb3_qfunctional": __version__}
-
-
-def resumable(checkpoint: Checkpoint, identity: dict[str, Any]) -> bool:
-    """Whether ``checkpoint`` was saved by the run ``identity`` describes."""
-    return all(checkpoint.state.get("metadata", {}).get(key) == value for key, value in identity.items())
+from sb3_qfunctional.run_identity import legacy_run_identity, resumable, run_identity
 
 
 class ResumableExperimentManager(ExperimentManager):
@@ -68,7 +53,7 @@ class ResumableExperimentManager(ExperimentManager):
 
     def run_identity(self) -> dict[str, Any]:
         """This run's ``run_identity``."""
-        return run_identity(self.command, getattr(self, "config", None))
+        return run_identity(self.command, getattr(self, "config", None), self.env_name.gym_id)
 
     def _preprocess_hyperparams(self, hyperparams: dict[str, Any]) -> tuple[Any, ...]:
         # The zoo reads n_timesteps (when -n is not given) and monitor_kwargs from the YAML here; the run to resume is
@@ -89,7 +74,7 @@ class ResumableExperimentManager(ExperimentManager):
         if checkpoint is None:
             return
         identity = self.run_identity()
-        if not resumable(checkpoint, identity):
+        if not resumable(checkpoint, identity, legacy_run_identity(self.command, getattr(self, "config", None))):
             saved = checkpoint.state.get("metadata", {})
             changed = [key for key, value in identity.items() if saved.get(key) != value]
             print(f"Not resuming {folder}: its checkpoint was saved with another {', '.join(changed)}; starting a new run")

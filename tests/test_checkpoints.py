@@ -323,7 +323,7 @@ def test_the_compare_tool_resumes_exactly_what_the_zoo_would(tmp_path):
         path.mkdir(parents=True)
         (path / "state.json").write_text(json.dumps({"num_timesteps": 300, "files": [], "metadata": metadata}))
 
-    plant("Pendulum-v1_1", run_identity(arguments, config))
+    plant("Pendulum-v1_1", run_identity(arguments, config, "Pendulum-v1"))
     assert resumable_checkpoint(run).num_timesteps == 300
     run.returncode = 1  # a run that failed with an error is trained again, not resumed
     assert resumable_checkpoint(run) is None
@@ -333,3 +333,31 @@ def test_the_compare_tool_resumes_exactly_what_the_zoo_would(tmp_path):
     assert resumable_checkpoint(Run(variant, 0, run.folder, command=other)) is None  # the zoo would not resume it
     (run.folder / "qfunctional_td3" / "Pendulum-v1_2").mkdir()  # the zoo looks at the newest folder only
     assert resumable_checkpoint(run) is None
+
+
+def test_a_checkpoint_stays_resumable_when_another_envs_entry_changes(tmp_path):
+    from sb3_qfunctional.common.checkpoints import Checkpoint
+    from sb3_qfunctional.run_identity import legacy_run_identity, resumable, run_identity
+
+    config = tmp_path / "qfunctional_td3.yml"
+    config.write_text("Pendulum-v1:\n  learning_rate: 0.001\nHopper-v5:\n  learning_rate: 0.0001\n")
+    command = ["--algo", "qfunctional_td3", "--env", "Pendulum-v1", "--conf-file", str(config)]
+
+    def saved_with(metadata: dict) -> Checkpoint:
+        path = tmp_path / f"checkpoint_{len(list(tmp_path.iterdir()))}"
+        path.mkdir()
+        (path / "state.json").write_text(json.dumps({"num_timesteps": 300, "files": [], "metadata": metadata}))
+        return Checkpoint(path, json.loads((path / "state.json").read_text()))
+
+    checkpoint = saved_with(run_identity(command, str(config), "Pendulum-v1"))
+    legacy = saved_with(legacy_run_identity(command, str(config)))  # saved by an older version: the whole file
+    for saved in (checkpoint, legacy):
+        assert resumable(saved, run_identity(command, str(config), "Pendulum-v1"), legacy_run_identity(command, str(config)))
+    config.write_text(config.read_text().replace("0.0001", "0.0003"))  # another env's entry
+    identities = run_identity(command, str(config), "Pendulum-v1"), legacy_run_identity(command, str(config))
+    assert resumable(checkpoint, *identities)
+    assert not resumable(legacy, *identities)  # its digest was the whole file's
+    config.write_text(config.read_text().replace("0.001\n", "0.002\n"))  # its own entry
+    identities = run_identity(command, str(config), "Pendulum-v1"), legacy_run_identity(command, str(config))
+    assert not resumable(checkpoint, *identities)
+    assert not resumable(checkpoint, run_identity([*command, "--seed", "1"], str(config), "Pendulum-v1"))
