@@ -391,18 +391,18 @@ def _acquire(lock: Path) -> bool:
 def resumable_checkpoint(run: Run) -> Checkpoint | None:
     """
     The checkpoint that the run's zoo command resumes from, by the zoo's own rule (the newest run folder, a checkpoint
-    saved by the same command line, YAML contents and package version), when the last attempt was killed (no
-    ``run.json``, or one that says a signal stopped it). None after an error, or when there is no such checkpoint.
+    saved by the same command line, YAML entry for the env and package version: ``sb3_qfunctional.run_identity``),
+    when the last attempt was killed (no ``run.json``, or one that says a signal stopped it). None after an error, or
+    when there is no such checkpoint.
     """
-    from sb3_qfunctional.run_identity import legacy_run_identity, resumable, run_identity
+    from sb3_qfunctional.run_identity import legacy_run_identity, resumable, run_identity, zoo_train_config
 
     if run.returncode is not None and run.returncode >= 0:
         return None
     checkpoint = run.checkpoint()
     if checkpoint is None:
         return None
-    yaml_file = run.variant.yaml_file()  # the --conf-file of the command, when it exists (train_command)
-    arguments, config = run.command[4:], str(yaml_file) if yaml_file.is_file() else None  # after "... zoo train"
+    arguments, config = zoo_train_config(run.command[4:])  # after "... zoo train": what the zoo's manager sees
     identities = run_identity(arguments, config, run.env_id), legacy_run_identity(arguments, config)
     return checkpoint if resumable(checkpoint, *identities) else None
 

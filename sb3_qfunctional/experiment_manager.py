@@ -74,9 +74,11 @@ class ResumableExperimentManager(ExperimentManager):
         if checkpoint is None:
             return
         identity = self.run_identity()
-        if not resumable(checkpoint, identity, legacy_run_identity(self.command, getattr(self, "config", None))):
+        legacy = legacy_run_identity(self.command, getattr(self, "config", None))
+        if not resumable(checkpoint, identity, legacy):
             saved = checkpoint.state.get("metadata", {})
-            changed = [key for key, value in identity.items() if saved.get(key) != value]
+            expected = identity if "conf_entry_sha256" in saved else legacy  # what it was saved with: new or old
+            changed = [key for key, value in expected.items() if saved.get(key) != value]
             print(f"Not resuming {folder}: its checkpoint was saved with another {', '.join(changed)}; starting a new run")
             return
         if checkpoint.num_timesteps >= self.n_timesteps:

@@ -31,7 +31,7 @@ def yaml_entry_digest(yaml_file: Path, env_id: str) -> str:
     import yaml
 
     with open(yaml_file) as handle:
-        entries = yaml.load(handle, Loader=yaml.UnsafeLoader)  # the zoo's loader (entries may hold python tags)
+        entries = yaml.safe_load(handle)  # the zoo's loader
     entry = next((entries[key] for key in (env_id, "default") if isinstance(entries, dict) and key in entries), None)
     if entry is None:
         return file_digest(yaml_file)
@@ -62,7 +62,35 @@ def legacy_run_identity(command: list[str], config: str | None) -> dict[str, Any
     return {"command": list(command), "conf_sha256": digest, "sb3_qfunctional": __version__}
 
 
+def zoo_train_config(arguments: list[str]) -> tuple[list[str], str]:
+    """
+    What ``python -m sb3_qfunctional.zoo train ARGUMENTS`` hands RL Zoo's ``ExperimentManager``: the arguments, with
+    this package's ``--conf-file`` added where the user gave none (``zoo.with_default_conf_file``), and the config
+    file the zoo then reads (the given one, else its own ``hyperparams/{algo}.yml``). The compare tool decides with
+    them whether the zoo will resume a run, so that it never deletes a folder the zoo would resume.
+    """
+    import rl_zoo3.exp_manager
+
+    from sb3_qfunctional.zoo import with_default_conf_file
+
+    arguments = with_default_conf_file(list(arguments))
+    for index, argument in enumerate(arguments):
+        if argument in ("--conf-file", "-conf") and index + 1 < len(arguments):
+            return arguments, arguments[index + 1]
+        if argument.startswith("--conf-file="):
+            return arguments, argument.split("=", 1)[1]
+    algo = next((arguments[i + 1] for i, arg in enumerate(arguments[:-1]) if arg == "--algo"), "ppo")
+    zoo_folder = Path(rl_zoo3.exp_manager.__file__).parent  # the zoo's own rule, as in ExperimentManager.__init__
+    default_path = zoo_folder if (zoo_folder / "hyperparams").is_dir() else zoo_folder.parent
+    return arguments, str(default_path / f"hyperparams/{algo}.yml")
+
+
+def matches(checkpoint: Checkpoint, identity: dict[str, Any]) -> bool:
+    """Whether ``checkpoint``'s metadata holds every key of ``identity``, with the same value."""
+    metadata = checkpoint.state.get("metadata", {})
+    return all(key in metadata and metadata[key] == value for key, value in identity.items())
+
+
 def resumable(checkpoint: Checkpoint, *identities: dict[str, Any]) -> bool:
     """Whether ``checkpoint`` was saved by a run that one of ``identities`` describes."""
-    metadata = checkpoint.state.get("metadata", {})
-    return any(all(metadata.get(key) == value for key, value in identity.items()) for identity in identities)
+    return any(matches(checkpoint, identity) for identity in identities)

@@ -361,3 +361,39 @@ def test_a_checkpoint_stays_resumable_when_another_envs_entry_changes(tmp_path):
     identities = run_identity(command, str(config), "Pendulum-v1"), legacy_run_identity(command, str(config))
     assert not resumable(checkpoint, *identities)
     assert not resumable(checkpoint, run_identity([*command, "--seed", "1"], str(config), "Pendulum-v1"))
+
+
+@pytest.mark.parametrize("algo", ["crossq", "tqc"])
+def test_the_compare_tool_sees_the_conf_file_the_zoo_reads(tmp_path, algo):
+    """The paper set has no crossq.yml (the zoo is given the default set's) and no set has tqc.yml (the zoo's own)."""
+    from sb3_qfunctional.compare import Run, Variant, resumable_checkpoint, train_command
+    from sb3_qfunctional.run_identity import run_identity, zoo_train_config
+    from sb3_qfunctional.zoo import hyperparams_file, with_default_conf_file
+
+    variant = Variant(algo, algo, hyperparams="paper")
+    assert not variant.yaml_file().is_file()
+    run = Run(variant, 0, tmp_path / f"{algo}_seed0")
+    run.command = train_command("Pendulum-v1", variant, 0, 1200, 300, 1, run.folder, save_freq=300)
+    assert "--conf-file" not in run.command
+    manager_arguments = with_default_conf_file(run.command[4:])  # what ResumableExperimentManager.command holds
+    arguments, config = zoo_train_config(run.command[4:])
+    assert arguments == manager_arguments
+    if algo == "crossq":
+        assert config == str(hyperparams_file("crossq")) and arguments[-2:] == ["--conf-file", config]
+    else:
+        assert Path(config).parts[-3:] == ("rl_zoo3", "hyperparams", "tqc.yml") and Path(config).is_file()
+    path = run.folder / algo / "Pendulum-v1_1" / "checkpoint_300"
+    path.mkdir(parents=True)
+    metadata = run_identity(manager_arguments, config, "Pendulum-v1")
+    (path / "state.json").write_text(json.dumps({"num_timesteps": 300, "files": [], "metadata": metadata}))
+    assert resumable_checkpoint(run) is not None  # the folder is resumed, not deleted
+
+
+def test_a_new_checkpoint_is_not_taken_for_an_old_one_without_a_conf_file(tmp_path):
+    from sb3_qfunctional.common.checkpoints import Checkpoint
+    from sb3_qfunctional.run_identity import legacy_run_identity, resumable, run_identity
+
+    command = ["--algo", "qfunctional_td3", "--env", "Pendulum-v1"]
+    checkpoint = Checkpoint(tmp_path, {"num_timesteps": 1, "metadata": run_identity(command, None, "Pendulum-v1")})
+    assert resumable(checkpoint, run_identity(command, None, "Pendulum-v1"))
+    assert not resumable(checkpoint, legacy_run_identity(command, None))  # its conf_sha256 is absent, not None

@@ -167,14 +167,27 @@ def test_targets_mask_each_next_state_with_its_own_feasible_set():
     assert counts and (counts[0] > 0).all() and (counts[0] < model.n_bootstrap_samples).all()
 
 
+class TwoStepBandit(QuadraticBandit):
+    """``QuadraticBandit`` with two-step episodes: half of the next states are terminal."""
+
+    def reset(self, *, seed=None, options=None):
+        self.steps = 0
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        observation, reward, _, truncated, info = super().step(action)
+        self.steps += 1
+        return observation, reward, self.steps == 2, truncated, info
+
+
 def test_the_feasible_fraction_of_masked_draws_is_logged_over_non_terminal_next_states():
-    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", action_constraint=SignedByObservation(), **SMALL)
+    model = QFunctionalTD3("QFPolicy", TwoStepBandit(), action_constraint=SignedByObservation(), **SMALL)
     assert model.policy.masks_candidates and model.policy.bank_feasible_fraction is None
-    model.learn(100)  # a[0] * cos(theta) <= 0: half of the box is feasible in every state
+    model.learn(100)  # a[0] * 0.5 <= 0: half of the box (a terminal next state would count all of it)
     assert 0.4 < model.logger.name_to_value["train/feasible_fraction"] < 0.6
     assert "train/bank_feasible_fraction" not in model.logger.name_to_value
     bandit = QFunctionalTD3("QFPolicy", QuadraticBandit(), action_constraint=SignedByObservation(), **SMALL)
-    bandit.learn(100)  # one-step episodes: every next state is terminal, and counts every candidate as feasible
+    bandit.learn(100)  # one-step episodes: every next state is terminal
     assert "train/feasible_fraction" not in bandit.logger.name_to_value
 
 

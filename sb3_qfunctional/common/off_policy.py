@@ -620,8 +620,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
         :param next_observations: the next states in the env's units, for a state-dependent constraint
         :return: the loss, the coefficients ``[n_critics, B, F]`` (differentiable), the current Q-values
             ``[n_critics, B]``, the targets ``[B, 1]``, and each next state's number of feasible candidates ``[B]``
-            (a list of one tensor for masked draws, empty otherwise). The counts are returned, not appended to a list
-            passed in: the compiler would guard on that list's length and recompile at every update.
+            (float, NaN for a terminal next state; a list of one tensor for masked draws, empty otherwise). The
+            counts are returned, not appended to a list passed in: the compiler would guard on that list's length and
+            recompile at every update.
         """
         feasible_counts: list[th.Tensor] = []
         coefficients, next_coefficients = self._coefficients(replay_data.observations, replay_data.next_observations)
