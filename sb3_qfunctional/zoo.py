@@ -21,6 +21,7 @@ import runpy
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from sb3_qfunctional.qfunctional import QFunctional
 from sb3_qfunctional.qfunctional_td3 import QFunctionalTD3
@@ -42,7 +43,11 @@ def hyperparams_file(algo: str, hyperparams: str = "default") -> Path:
     """
     if hyperparams not in HYPERPARAMS_SETS:
         raise ValueError(f"Unknown hyperparameter set {hyperparams!r}: use one of {sorted(HYPERPARAMS_SETS)}")
-    folder = importlib.resources.files("sb3_qfunctional.hyperparams")
+    folder: Any
+    try:
+        folder = importlib.resources.files("sb3_qfunctional.hyperparams")  # installed: a wheel or `pip install -e`
+    except ModuleNotFoundError:  # a checkout on the path, not installed: the top-level folder that package_dir maps
+        folder = Path(__file__).resolve().parent.parent / "hyperparams"
     if hyperparams != "default":
         folder = folder / hyperparams
     return Path(str(folder / f"{algo}.yml"))

@@ -83,6 +83,18 @@ def test_hyperparameter_files_sit_in_the_top_level_folder_and_ship_in_the_packag
     assert sorted(HYPERPARAMS_SETS) == ["default", "paper"]
 
 
+def test_a_checkout_that_is_not_installed_finds_the_top_level_hyperparameter_folder(monkeypatch):
+    import importlib.resources
+
+    def not_installed(package):
+        raise ModuleNotFoundError(f"No module named {package!r}")  # what a bare checkout on sys.path gives
+
+    monkeypatch.setattr(importlib.resources, "files", not_installed)
+    repository = Path(__file__).parents[1] / "hyperparams"
+    assert hyperparams_file("td3") == (repository / "td3.yml").resolve() and hyperparams_file("td3").is_file()
+    assert hyperparams_file("qfunctional_td3", "paper") == (repository / "paper" / "qfunctional_td3.yml").resolve()
+
+
 @pytest.mark.parametrize("algo", BASELINES)
 def test_default_baselines_are_rl_zoos_own_tuned_entries(algo):
     """
