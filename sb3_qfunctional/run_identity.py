@@ -71,18 +71,15 @@ def zoo_train_config(arguments: list[str]) -> tuple[list[str], str]:
     """
     import rl_zoo3.exp_manager
 
-    from sb3_qfunctional.zoo import with_default_conf_file
+    from sb3_qfunctional.zoo import conf_file_argument, train_algo, with_default_conf_file
 
     arguments = with_default_conf_file(list(arguments))
-    for index, argument in enumerate(arguments):
-        if argument in ("--conf-file", "-conf") and index + 1 < len(arguments):
-            return arguments, arguments[index + 1]
-        if argument.startswith("--conf-file="):
-            return arguments, argument.split("=", 1)[1]
-    algo = next((arguments[i + 1] for i, arg in enumerate(arguments[:-1]) if arg == "--algo"), "ppo")
+    conf_file = conf_file_argument(arguments)
+    if conf_file is not None:
+        return arguments, conf_file
     zoo_folder = Path(rl_zoo3.exp_manager.__file__).parent  # the zoo's own rule, as in ExperimentManager.__init__
     default_path = zoo_folder if (zoo_folder / "hyperparams").is_dir() else zoo_folder.parent
-    return arguments, str(default_path / f"hyperparams/{algo}.yml")
+    return arguments, str(default_path / f"hyperparams/{train_algo(arguments)}.yml")
 
 
 def matches(checkpoint: Checkpoint, identity: dict[str, Any]) -> bool:

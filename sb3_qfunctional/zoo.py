@@ -74,14 +74,29 @@ def with_default_conf_file(argv: list[str]) -> list[str]:
     """
     if any(arg in ("--conf-file", "-conf") or arg.startswith("--conf-file=") for arg in argv):
         return argv
-    algo = "ppo"  # the zoo's default
+    conf_file = hyperparams_file(train_algo(argv))
+    return [*argv, "--conf-file", str(conf_file)] if conf_file.is_file() else argv
+
+
+def train_algo(argv: list[str]) -> str:
+    """The ``--algo`` of ``train`` arguments (``--algo X`` or ``--algo=X``; the zoo's default, ``ppo``, without one)."""
+    algo = "ppo"
     for index, arg in enumerate(argv):
         if arg == "--algo" and index + 1 < len(argv):
             algo = argv[index + 1]
         elif arg.startswith("--algo="):
             algo = arg.split("=", 1)[1]
-    conf_file = hyperparams_file(algo)
-    return [*argv, "--conf-file", str(conf_file)] if conf_file.is_file() else argv
+    return algo
+
+
+def conf_file_argument(argv: list[str]) -> str | None:
+    """The ``--conf-file`` (or ``-conf``) of ``train`` arguments, in either form; ``None`` without one."""
+    for index, arg in enumerate(argv):
+        if arg in ("--conf-file", "-conf") and index + 1 < len(argv):
+            return argv[index + 1]
+        if arg.startswith("--conf-file="):
+            return arg.split("=", 1)[1]
+    return None
 
 
 def _zoo_function(module: str, name: str) -> Callable[[], None]:
