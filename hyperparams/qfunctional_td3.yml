@@ -93,7 +93,7 @@ BipedalWalker-v3:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
-Hopper-v5: &hopper
+Hopper-v5:
   n_timesteps: 1000000
   policy: 'QFPolicy'
   learning_rate: !!float 1e-4
@@ -114,7 +114,7 @@ Hopper-v5: &hopper
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
-Walker2d-v5: &walker2d
+Walker2d-v5:
   n_timesteps: 1000000
   policy: 'QFPolicy'
   learning_rate: !!float 1e-4
@@ -177,7 +177,7 @@ Humanoid-v5:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
-HalfCheetah-v5: &halfcheetah
+HalfCheetah-v5:
   n_timesteps: 1000000
   policy: 'QFPolicy'
   learning_rate: !!float 1e-4
@@ -198,16 +198,89 @@ HalfCheetah-v5: &halfcheetah
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
-# The constrained tasks (sb3_qfunctional.envs.restricted): the settings of the unconstrained task they wrap.
+# The constrained tasks (sb3_qfunctional.envs.restricted): the settings of the unconstrained task they wrap, written
+# out in full (no YAML anchors), so that a change to a base entry does not silently change these.
 
 HopperRestricted-v5:
-  <<: *hopper
+  n_timesteps: 1000000
+  policy: 'QFPolicy'
+  learning_rate: !!float 1e-4
+  batch_size: 512
+  buffer_size: 500000
+  learning_starts: 10000
+  tau: 0.005
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  exploration_noise: 0.05
+  n_action_samples: 1000
+  n_bootstrap_samples: 1000
+  top_n: 10
+  env_wrapper:
+    - gymnasium.wrappers.ClipReward:
+        min_reward: -20
+        max_reward: 20
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
 HalfCheetahRestricted-v5:
-  <<: *halfcheetah
+  n_timesteps: 1000000
+  policy: 'QFPolicy'
+  learning_rate: !!float 1e-4
+  batch_size: 512
+  buffer_size: 500000
+  learning_starts: 10000
+  tau: 0.005
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  exploration_noise: 0.05
+  n_action_samples: 1000
+  n_bootstrap_samples: 1000
+  top_n: 10
+  env_wrapper:
+    - gymnasium.wrappers.ClipReward:
+        min_reward: -20
+        max_reward: 20
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
 Walker2dRestricted-v5:
-  <<: *walker2d
+  n_timesteps: 1000000
+  policy: 'QFPolicy'
+  learning_rate: !!float 1e-4
+  batch_size: 512
+  buffer_size: 500000
+  learning_starts: 10000
+  tau: 0.005
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  exploration_noise: 0.05
+  n_action_samples: 1000
+  n_bootstrap_samples: 1000
+  top_n: 10
+  env_wrapper:
+    - gymnasium.wrappers.ClipReward:
+        min_reward: -20
+        max_reward: 20
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
 HalfCheetahPowerLimit-v5:
-  <<: *halfcheetah
+  n_timesteps: 1000000
+  policy: 'QFPolicy'
+  learning_rate: !!float 1e-4
+  batch_size: 512
+  buffer_size: 500000
+  learning_starts: 10000
+  tau: 0.005
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  exploration_noise: 0.05
+  n_action_samples: 1000
+  n_bootstrap_samples: 1000
+  top_n: 10
+  env_wrapper:
+    - gymnasium.wrappers.ClipReward:
+        min_reward: -20
+        max_reward: 20
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
