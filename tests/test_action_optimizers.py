@@ -194,3 +194,26 @@ def test_refined_targets_are_at_least_the_sampled_max():
     th.manual_seed(3)
     sampled = model._next_state_values(next_coefficients, None)
     assert (refined >= sampled).all() and (refined > sampled).any()
+
+
+def test_an_agent_trained_on_uniform_samples_acts_through_an_optimizer_given_to_load(tmp_path):
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(action_dim=3), seed=0, policy_kwargs=POLICY, **FAST)
+    model.learn(120)
+    model.save(tmp_path / "uniform")
+    refining = QFunctionalTD3.load(tmp_path / "uniform", action_optimizer="gradient")
+    assert refining.policy.action_optimizer.name == "gradient"
+    for key, value in model.policy.state_dict().items():  # the same networks and fixed candidates
+        assert th.equal(refining.policy.state_dict()[key], value), key
+    obs = th.rand(6, 3)
+    with th.no_grad():
+        coefficients = refining.policy.q_net(obs).mean(dim=0)
+        uniform_q = refining.policy.evaluate_paired(coefficients, refining.policy.basis(model.policy._predict(obs, True)))
+        refined_q = refining.policy.evaluate_paired(coefficients, refining.policy.basis(refining.policy._predict(obs, True)))
+    assert (refined_q >= uniform_q - 1e-5).all() and (refined_q > uniform_q + 1e-6).any()
+    refining.save(tmp_path / "refining")
+    assert QFunctionalTD3.load(tmp_path / "refining").policy.action_optimizer.name == "gradient"
+    assert QFunctionalTD3.load(tmp_path / "refining", action_optimizer=None).policy.action_optimizer is None
+    with pytest.raises(ValueError, match=r"Unknown action_optimizer 'adam': use None or one of \['cem', 'gradient'\]"):
+        QFunctionalTD3.load(tmp_path / "uniform", action_optimizer="adam")
+    with pytest.raises(ValueError, match=r"step_size must be a finite number > 0, got -1"):
+        QFunctionalTD3.load(tmp_path / "uniform", action_optimizer="gradient", action_optimizer_kwargs=dict(step_size=-1))

@@ -380,7 +380,12 @@ class BaseQFunctional(OffPolicyAlgorithm):
         force_reset: bool = True,
         **kwargs: Any,
     ) -> SelfBaseQFunctional:
-        """SB3's ``load``; an ``n_action_samples`` keyword is applied after the saved policy is restored."""
+        """
+        SB3's ``load``. Keywords replace the saved values before the model is rebuilt, and are checked as in
+        ``__init__``: for example ``action_optimizer="gradient"`` lets an agent trained on uniform samples act through
+        refinement, with the same networks. ``n_action_samples`` is applied after the saved policy is restored (so
+        the same value keeps the fixed deterministic candidates).
+        """
         n_action_samples = kwargs.pop("n_action_samples", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if n_action_samples is not None:
