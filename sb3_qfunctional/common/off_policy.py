@@ -409,12 +409,13 @@ class BaseQFunctional(OffPolicyAlgorithm):
             "action_optimizer_kwargs": self.action_optimizer_kwargs,
             "action_constraint": self.action_constraint,
         }
+        net_arch = user_policy_kwargs.get("net_arch")
+        if isinstance(net_arch, dict) and "qf" in net_arch and set(net_arch) <= {"pi", "qf"}:
+            # __init__'s check has warned once, at the user's line, about an ignored net_arch['pi']: the policy that
+            # SB3 builds here (and that load() rebuilds) gets the coefficient networks' layers alone, and stays quiet
+            self.policy_kwargs["net_arch"] = net_arch["qf"]
         try:
-            with warnings.catch_warnings():
-                # __init__'s check has warned once, at the user's line, about an ignored net_arch['pi']: the policy
-                # that SB3 builds here (and that load() rebuilds) would repeat it
-                warnings.filterwarnings("ignore", message=r"net_arch\['pi'\]", category=UserWarning)
-                super()._setup_model()
+            super()._setup_model()
         finally:
             self.policy_kwargs = user_policy_kwargs
         self._set_observation_unnormalizer()
