@@ -217,3 +217,22 @@ def test_an_agent_trained_on_uniform_samples_acts_through_an_optimizer_given_to_
         QFunctionalTD3.load(tmp_path / "uniform", action_optimizer="adam")
     with pytest.raises(ValueError, match=r"step_size must be a finite number > 0, got -1"):
         QFunctionalTD3.load(tmp_path / "uniform", action_optimizer="gradient", action_optimizer_kwargs=dict(step_size=-1))
+
+
+def test_settings_given_to_load_are_checked_as_in_init(tmp_path):
+    QFunctional("QFPolicy", QuadraticBandit(), seed=0, ent_coef=0.1, policy_kwargs=POLICY, **FAST).save(tmp_path / "soft")
+    with pytest.raises(ValueError, match=r"with ent_coef=0.1 the policy is a Boltzmann draw"):
+        QFunctional.load(tmp_path / "soft", action_optimizer="gradient")
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(), seed=0, policy_kwargs=POLICY, **FAST)
+    model.save(tmp_path / "uniform")
+    refine_targets = dict(action_optimizer="gradient", action_optimizer_kwargs=dict(refine_targets=True))
+    with pytest.raises(ValueError, match=r"refines the best 4 bootstrap samples, more than n_bootstrap_samples=2"):
+        QFunctionalTD3.load(tmp_path / "uniform", n_bootstrap_samples=2, **refine_targets)
+    with pytest.raises(ValueError, match=r"refines the best 4 sampled candidates, more than n_action_samples=2"):
+        QFunctionalTD3.load(tmp_path / "uniform", n_action_samples=2, action_optimizer="gradient")
+    for key, value in [("n_bootstrap_samples", -1), ("exploration_noise", -1.0), ("target_network", "yes")]:
+        with pytest.raises(ValueError, match=key):
+            QFunctionalTD3.load(tmp_path / "uniform", **{key: value})
+    refining = QFunctionalTD3.load(tmp_path / "uniform", action_optimizer="gradient")
+    with pytest.raises(ValueError, match=r"more than n_action_samples=3"):
+        refining.n_action_samples = 3  # the setter checks it too

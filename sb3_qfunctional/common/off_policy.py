@@ -278,25 +278,15 @@ class BaseQFunctional(OffPolicyAlgorithm):
         # Validate before SB3 builds anything (its own action-space check is an assert, and the replay
         # buffer would be allocated before the policy could complain about the basis).
         n_action_samples = check_positive_int("n_action_samples", n_action_samples)
-        self.n_bootstrap_samples = check_positive_int("n_bootstrap_samples", n_bootstrap_samples)
-        exploration_noise = check_finite_number("exploration_noise", exploration_noise, minimum=0.0)
-        parse_ent_coef(ent_coef)
-        check_target_entropy(target_entropy)
-        self.target_network = check_bool("target_network", target_network)
-        self.compile_update = check_bool("compile_update", compile_update)
-        optimizer = make_action_optimizer(action_optimizer, action_optimizer_kwargs)
-        if optimizer is not None and ent_coef is not None:
-            raise ValueError(
-                f"action_optimizer={action_optimizer!r} refines a maximum, but with ent_coef={ent_coef!r} the policy is "
-                "a Boltzmann draw and the target a soft value: use one or the other"
-            )
-        if optimizer is not None and optimizer.refine_targets and optimizer.n_candidates_needed > self.n_bootstrap_samples:
-            raise ValueError(
-                f"{optimizer} refines the best {optimizer.n_candidates_needed} bootstrap samples, more than "
-                f"n_bootstrap_samples={self.n_bootstrap_samples}"
-            )
+        self.n_bootstrap_samples = n_bootstrap_samples
+        self.exploration_noise = exploration_noise
+        self.ent_coef = ent_coef
+        self.target_entropy = target_entropy
+        self.target_network = target_network
+        self.compile_update = compile_update
         self.action_optimizer = action_optimizer
         self.action_optimizer_kwargs = action_optimizer_kwargs
+        self._check_settings()
         policy_kwargs = {} if policy_kwargs is None else dict(policy_kwargs)
         for key, owner in ALGORITHM_POLICY_KWARGS.items():
             if key in policy_kwargs:
@@ -333,10 +323,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
             supported_action_spaces=(spaces.Box,),
             support_multi_env=True,
         )
-        self.exploration_noise = exploration_noise
         self._n_action_samples = n_action_samples
-        self.ent_coef = ent_coef
-        self.target_entropy = target_entropy
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_tensor: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Adam | None = None
@@ -349,6 +336,29 @@ class BaseQFunctional(OffPolicyAlgorithm):
             ConstraintMask(self.action_constraint, cast(spaces.Box, self.action_space), self.observation_space)
         if _init_setup_model:
             self._setup_model()
+
+    def _check_settings(self) -> None:
+        """
+        Check the algorithm's own settings, and how they combine, with clear errors: in ``__init__`` before SB3 builds
+        anything, and again in ``_setup_model``, where ``load(path, key=value)`` has set them directly.
+        """
+        self.n_bootstrap_samples = check_positive_int("n_bootstrap_samples", self.n_bootstrap_samples)
+        self.exploration_noise = check_finite_number("exploration_noise", self.exploration_noise, minimum=0.0)
+        parse_ent_coef(self.ent_coef)
+        check_target_entropy(self.target_entropy)
+        self.target_network = check_bool("target_network", self.target_network)
+        self.compile_update = check_bool("compile_update", self.compile_update)
+        optimizer = make_action_optimizer(self.action_optimizer, self.action_optimizer_kwargs)
+        if optimizer is not None and self.ent_coef is not None:
+            raise ValueError(
+                f"action_optimizer={self.action_optimizer!r} refines a maximum, but with ent_coef={self.ent_coef!r} the "
+                "policy is a Boltzmann draw and the target a soft value: use one or the other"
+            )
+        if optimizer is not None and optimizer.refine_targets and optimizer.n_candidates_needed > self.n_bootstrap_samples:
+            raise ValueError(
+                f"{optimizer} refines the best {optimizer.n_candidates_needed} bootstrap samples, more than "
+                f"n_bootstrap_samples={self.n_bootstrap_samples}"
+            )
 
     @property
     def n_action_samples(self) -> int:
@@ -381,10 +391,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
         **kwargs: Any,
     ) -> SelfBaseQFunctional:
         """
-        SB3's ``load``. Keywords replace the saved values before the model is rebuilt, and are checked as in
-        ``__init__``: for example ``action_optimizer="gradient"`` lets an agent trained on uniform samples act through
-        refinement, with the same networks. ``n_action_samples`` is applied after the saved policy is restored (so
-        the same value keeps the fixed deterministic candidates).
+        SB3's ``load``. Keywords replace the saved attributes before the model is rebuilt (SB3 refuses a new
+        ``policy_kwargs``), and the algorithm's own settings among them are checked as in ``__init__``: for example
+        ``action_optimizer="gradient"`` lets an agent trained on uniform samples act through refinement, with the same
+        networks. ``n_action_samples`` is applied after the saved policy is restored (so the same value keeps the
+        fixed deterministic candidates).
         """
         n_action_samples = kwargs.pop("n_action_samples", None)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
@@ -395,8 +406,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         # load() sets these attributes directly, from the saved data and a load(path, key=value) override, without
         # __init__'s checks: "auto" is resolved against the env given to load(), and a bad value is a clear error.
+        self._check_settings()
         self.action_constraint = resolve_action_constraint(self.action_constraint, self.env)
-        self.compile_update = check_bool("compile_update", self.compile_update)
         # The policy is built from the user's policy_kwargs plus what the algorithm owns; the user's
         # dict itself is stored (and saved) unchanged.
         user_policy_kwargs = self.policy_kwargs
@@ -410,7 +421,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
             "action_constraint": self.action_constraint,
         }
         net_arch = user_policy_kwargs.get("net_arch")
-        if isinstance(net_arch, dict) and "qf" in net_arch and set(net_arch) <= {"pi", "qf"}:
+        if isinstance(net_arch, dict) and isinstance(net_arch.get("qf"), list | tuple) and set(net_arch) <= {"pi", "qf"}:
             # __init__'s check has warned once, at the user's line, about an ignored net_arch['pi']: the policy that
             # SB3 builds here (and that load() rebuilds) gets the coefficient networks' layers alone, and stays quiet
             self.policy_kwargs["net_arch"] = net_arch["qf"]

@@ -333,13 +333,8 @@ class QFunctionalPolicy(BasePolicy):
         self.normalization_kwargs = normalization_kwargs
         self.target_network = check_bool("target_network", target_network)
         self.action_optimizer = make_action_optimizer(action_optimizer, action_optimizer_kwargs)
-        if self.action_optimizer is not None and self.action_optimizer.n_candidates_needed > n_action_samples:
-            raise ValueError(
-                f"{self.action_optimizer} refines the best {self.action_optimizer.n_candidates_needed} sampled "
-                f"candidates, more than n_action_samples={n_action_samples}"
-            )
         self.n_critics = check_positive_int("n_critics", n_critics)
-        self.n_action_samples = check_positive_int("n_action_samples", n_action_samples)
+        self.n_action_samples = self._check_n_action_samples(n_action_samples)
         self.bank_size = bank_size
         self.bank_memory_mb = bank_memory_mb
         self.share_features_extractor = share_features_extractor
@@ -557,8 +552,18 @@ class QFunctionalPolicy(BasePolicy):
         Change how many candidates are evaluated to act, redrawing the fixed deterministic candidate set
         (e.g. to sweep the number of samples at evaluation time, paper Figure 6).
         """
-        self.n_action_samples = check_positive_int("n_action_samples", n_action_samples)
+        self.n_action_samples = self._check_n_action_samples(n_action_samples)
         self._redraw_deterministic_candidates()
+
+    def _check_n_action_samples(self, n_action_samples: int) -> int:
+        """A positive number, and at least as many as the action optimizer refines."""
+        n_action_samples = check_positive_int("n_action_samples", n_action_samples)
+        if self.action_optimizer is not None and self.action_optimizer.n_candidates_needed > n_action_samples:
+            raise ValueError(
+                f"{self.action_optimizer} refines the best {self.action_optimizer.n_candidates_needed} sampled "
+                f"candidates, more than n_action_samples={n_action_samples}"
+            )
+        return n_action_samples
 
     # --- Constrained action spaces (common.action_constraints) -------------------------------------------------
 
