@@ -421,10 +421,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
             "action_constraint": self.action_constraint,
         }
         net_arch = user_policy_kwargs.get("net_arch")
-        if isinstance(net_arch, dict) and isinstance(net_arch.get("qf"), list | tuple) and set(net_arch) <= {"pi", "qf"}:
+        if isinstance(net_arch, dict) and "pi" in net_arch:
             # __init__'s check has warned once, at the user's line, about an ignored net_arch['pi']: the policy that
-            # SB3 builds here (and that load() rebuilds) gets the coefficient networks' layers alone, and stays quiet
-            self.policy_kwargs["net_arch"] = net_arch["qf"]
+            # SB3 builds here (and that load() rebuilds) gets the rest of the dict, which its own check validates
+            self.policy_kwargs["net_arch"] = {key: value for key, value in net_arch.items() if key != "pi"}
         try:
             super()._setup_model()
         finally:
