@@ -69,6 +69,23 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
 }  # fmt: skip
 
 
+#: The variant the Hopper-v5 study chose, by the rule written down before its screens ran (the notes of
+#: ``benchmarks/results/ablations_Hopper-v5_100k.md``), and the tasks whose entries in the shipped
+#: ``hyperparams/qfunctional_td3.yml`` take its overrides. Every other entry there keeps the paper's settings.
+CHOSEN = "lr1e-3_ls5k"
+CHOSEN_TASKS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5")
+
+
+def chosen_overrides() -> dict[str, object]:
+    """The chosen variant's overrides as the zoo's ``-params`` reads them (``learning_rate:0.001`` -> ``0.001``)."""
+    from rl_zoo3.utils import StoreDict
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("-params", nargs="+", action=StoreDict, default={})
+    overrides: dict[str, object] = parser.parse_args(["-params", *VARIANTS[CHOSEN][1]]).params
+    return overrides
+
+
 def ablation_variants(params: list[str]) -> list[Variant]:
     """Every variant, on top of the paper's settings and the command line's ``--params``."""
     return [Variant(label, ALGO, (*overrides, *params), hyperparams="paper") for label, (_, overrides) in VARIANTS.items()]

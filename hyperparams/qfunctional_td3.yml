@@ -1,8 +1,10 @@
 # The recommended settings of this package (what `python -m sb3_qfunctional.zoo train` and the compare tool use by
-# default). Until the sample-efficiency study (benchmarks/results/mujoco_100k.md) chooses new ones, they are the
-# paper's, as in hyperparams/paper/qfunctional_td3.yml:
-# QFunctionalTD3 (the TD3 analogue: two critics, the target is the mean of the top 1 % = 10 of 1000 samples).
-# Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
+# default). Every entry is the paper's, as in hyperparams/paper/qfunctional_td3.yml, except that the Hopper-v5,
+# Walker2d-v5, HalfCheetah-v5 and Ant-v5 entries take the sample-efficiency study's choice: lr 1e-3 and 5k random
+# warm-up steps (the variant `lr1e-3_ls5k`, chosen on Hopper-v5 seeds 100-102 by a rule written before its screens:
+# benchmarks/results/ablations_Hopper-v5_100k.md). The constrained tasks at the end keep the paper's settings.
+# The paper's settings (QFunctionalTD3, the TD3 analogue: two critics, the target is the mean of the top 1 % = 10 of
+# 1000 samples). Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
 # rank-3 Legendre basis, [256, 256] tanh coefficient network, 1000 samples to act and to bootstrap,
 # lr 1e-4 (Adam), batch 512, tau 0.005, gamma 0.99, N(0, 0.05) exploration noise, buffer 500k,
 # 10k uniformly random warm-up steps, one gradient step per env step; rewards clipped to +-20 (authors' file).
@@ -96,10 +98,10 @@ BipedalWalker-v3:
 Hopper-v5:
   n_timesteps: 1000000
   policy: 'QFPolicy'
-  learning_rate: !!float 1e-4
+  learning_rate: !!float 1e-3
   batch_size: 512
   buffer_size: 500000
-  learning_starts: 10000
+  learning_starts: 5000
   tau: 0.005
   gamma: 0.99
   train_freq: 1
@@ -117,10 +119,10 @@ Hopper-v5:
 Walker2d-v5:
   n_timesteps: 1000000
   policy: 'QFPolicy'
-  learning_rate: !!float 1e-4
+  learning_rate: !!float 1e-3
   batch_size: 512
   buffer_size: 500000
-  learning_starts: 10000
+  learning_starts: 5000
   tau: 0.005
   gamma: 0.99
   train_freq: 1
@@ -138,10 +140,10 @@ Walker2d-v5:
 Ant-v5:
   n_timesteps: 1000000
   policy: 'QFPolicy'
-  learning_rate: !!float 1e-4
+  learning_rate: !!float 1e-3
   batch_size: 512
   buffer_size: 500000
-  learning_starts: 10000
+  learning_starts: 5000
   tau: 0.005
   gamma: 0.99
   train_freq: 1
@@ -180,10 +182,10 @@ Humanoid-v5:
 HalfCheetah-v5:
   n_timesteps: 1000000
   policy: 'QFPolicy'
-  learning_rate: !!float 1e-4
+  learning_rate: !!float 1e-3
   batch_size: 512
   buffer_size: 500000
-  learning_starts: 10000
+  learning_starts: 5000
   tau: 0.005
   gamma: 0.99
   train_freq: 1
@@ -198,8 +200,10 @@ HalfCheetah-v5:
         max_reward: 20
   policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
 
-# The constrained tasks (sb3_qfunctional.envs.restricted): the settings of the unconstrained task they wrap, written
-# out in full (no YAML anchors), so that a change to a base entry does not silently change these.
+# The constrained tasks (sb3_qfunctional.envs.restricted): the paper's settings of the unconstrained task they wrap,
+# written out in full (no YAML anchors). Their benchmark (benchmarks/constrained.py) ran before the study chose, and
+# adds `learning_rate:0.001 learning_starts:5000` on the command line; keeping these entries as they were keeps its
+# finished runs valid (a run is reused only while its YAML entry is unchanged).
 
 HopperRestricted-v5:
   n_timesteps: 1000000

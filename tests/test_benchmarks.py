@@ -187,6 +187,25 @@ def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
         assert eval(settings["policy_kwargs"], {"nn": nn}) == eval(sweeps.policy_kwargs(), {"nn": nn}), env_id
 
 
+def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_studied_tasks():
+    """
+    The Hopper-v5, Walker2d-v5, HalfCheetah-v5 and Ant-v5 entries of the shipped ``qfunctional_td3.yml`` are the paper's
+    with the overrides the ablations chose; every other entry, the constrained tasks' included, is the paper's.
+    """
+    from sb3_qfunctional.envs.restricted import CONSTRAINED_TASKS
+
+    paper = yaml.safe_load(hyperparams_file("qfunctional_td3", "paper").read_text())
+    shipped = yaml.safe_load(hyperparams_file("qfunctional_td3").read_text())
+    overrides = ablations.chosen_overrides()
+    assert overrides and set(overrides) <= set(paper["Hopper-v5"])  # it changes settings the entries write out
+    assert set(ablations.CHOSEN_TASKS) <= set(shipped)
+    for env_id, settings in shipped.items():
+        expected = paper[CONSTRAINED_TASKS.get(env_id, env_id)]
+        if env_id in ablations.CHOSEN_TASKS:
+            expected = {**expected, **overrides}
+        assert settings == expected, env_id
+
+
 def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
     arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
     variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))

@@ -346,7 +346,10 @@ def test_the_constrained_tasks_take_the_settings_of_the_task_they_wrap(algo):
     from sb3_qfunctional.envs.restricted import CONSTRAINED_TASKS
 
     settings = yaml.safe_load(hyperparams_file(algo).read_text())
+    # qfunctional_td3's MuJoCo entries take the ablations' chosen overrides; its constrained entries keep the paper's
+    # settings, with which their benchmark was run (test_benchmarks.py checks both)
+    wrapped = yaml.safe_load(hyperparams_file(algo, "paper").read_text()) if algo == "qfunctional_td3" else settings
     for task, base_id in CONSTRAINED_TASKS.items():
-        if base_id in settings:  # (no file has InvertedPendulum-v5)
-            assert settings[task] == settings[base_id], task
+        if base_id in wrapped:  # (no file has InvertedPendulum-v5)
+            assert settings[task] == wrapped[base_id], task
     assert "HopperRestricted-v5" in settings and "HalfCheetahPowerLimit-v5" in settings
