@@ -74,6 +74,7 @@ def test_batch_renorm_trains_on_batch_statistics_and_predict_uses_running_statis
     assert not th.allclose(training, evaluation)  # batch statistics vs running statistics
     running = [buffer.clone() for name, buffer in q_net.named_buffers() if "ra_" in name]
     assert running
+    model.policy.set_training_mode(True)  # as after a gradient step: predict itself must switch to eval mode
     action, _ = model.predict(obs.numpy(), deterministic=True)
     assert not model.policy.q_net.training  # predict evaluated in eval mode ...
     assert all(th.equal(a, b) for a, b in zip(running, [b for n, b in q_net.named_buffers() if "ra_" in n], strict=True))
@@ -157,14 +158,16 @@ def test_each_critic_option_survives_save_load(algorithm, normalization, target_
             th.testing.assert_close(buffers[key], value)
 
 
-def test_normalization_kwargs_reach_the_layers():
+def test_normalization_kwargs_reach_the_layers_and_survive_save_load(tmp_path):
     model = QFunctionalTD3(
         "QFPolicy", QuadraticBandit(), policy_kwargs=fast_policy(normalization="batch_renorm",
                                                                  normalization_kwargs=dict(momentum=0.5, warmup_steps=7)),
         **FAST,
     )  # fmt: skip
-    layers = [m for m in model.policy.q_net.modules() if isinstance(m, BatchRenorm1d)]
-    assert layers and all(layer.momentum == 0.5 and layer.warmup_steps == 7 for layer in layers)
+    model.save(tmp_path / "model")
+    for agent in (model, QFunctionalTD3.load(tmp_path / "model")):
+        layers = [m for m in agent.policy.q_net.modules() if isinstance(m, BatchRenorm1d)]
+        assert layers and all(layer.momentum == 0.5 and layer.warmup_steps == 7 for layer in layers)
 
 
 @pytest.mark.parametrize("algorithm", [QFunctionalTD3, QFunctional])
@@ -203,6 +206,13 @@ def test_a_policy_built_by_hand_warns_about_an_actor_at_the_callers_line():
         (dict(normalization_kwargs=dict(eps=1e-3)), r"without a normalization"),
         (dict(normalization="layer_norm", normalization_kwargs=dict(momentum=0.1)), r"normalization_kwargs.*momentum"),
         (dict(normalization="layer_norm", normalization_kwargs=[1]), r"must be a dict or None"),
+        (dict(normalization="layer_norm", normalization_kwargs=dict(eps=0)), r"\['eps'\] must be a finite number > 0"),
+        (dict(normalization="batch_renorm", normalization_kwargs=dict(eps=-1e-3)), r"\['eps'\] must be .* > 0, got -0"),
+        (dict(normalization="batch_renorm", normalization_kwargs=dict(momentum=5)), r"\['momentum'\] must be in \(0, 1\]"),
+        (dict(normalization="batch_renorm", normalization_kwargs=dict(momentum=0)), r"\['momentum'\] must be .* > 0"),
+        (dict(normalization="batch_renorm", normalization_kwargs=dict(warmup_steps=-1)), r"warmup_steps'\] must be .* >= 0"),
+        (dict(normalization="batch_renorm", normalization_kwargs=dict(warmup_steps=2.5)), r"warmup_steps'\] must be a whole"),
+        (dict(normalization="batch_renorm", normalization_kwargs=dict(affine="yes")), r"\['affine'\] must be True or False"),
         (dict(target_network=False), r"target_network is set by the algorithm"),
         (dict(action_optimizer="cem"), r"action_optimizer is set by the algorithm"),
     ],
@@ -231,3 +241,15 @@ def test_the_cpu_tanh_is_tanh_in_value_and_gradient():
     assert th.allclose(ours_grad, reference_grad, atol=2e-6)
     assert isinstance(EnsembleMLP(2, 6, 3, [8, 8], th.nn.Tanh).activations[0], CPUTanh)
     assert isinstance(EnsembleMLP(2, 6, 3, [8, 8], th.nn.ReLU).activations[0], th.nn.ReLU)
+
+
+@pytest.mark.parametrize("saved", [True, False])
+def test_load_refuses_the_other_target_network_setting_with_a_clear_error(saved, tmp_path):
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(), target_network=saved, policy_kwargs=fast_policy(), **FAST)
+    model.save(tmp_path / "model")
+    with pytest.raises(ValueError, match=rf"target_network={not saved}\): the model was saved with target_network={saved}"):
+        QFunctionalTD3.load(tmp_path / "model", target_network=not saved)
+    with pytest.raises(ValueError, match="target_network must be True or False, got 'no'"):
+        QFunctionalTD3.load(tmp_path / "model", target_network="no")
+    with open(tmp_path / "model.zip", "rb") as file:  # the same value is fine, from a file object too
+        assert QFunctionalTD3.load(file, target_network=saved).target_network is saved

@@ -21,6 +21,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import get_parameters_by_name, obs_as_tensor, polyak_update
 
@@ -395,13 +396,37 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ``policy_kwargs``), and the algorithm's own settings among them are checked as in ``__init__``: for example
         ``action_optimizer="gradient"`` lets an agent trained on uniform samples act through refinement, with the same
         networks. ``n_action_samples`` is applied after the saved policy is restored (so the same value keeps the
-        fixed deterministic candidates).
+        fixed deterministic candidates). ``target_network`` can only repeat the saved setting, as it changes the saved
+        parameters; another value is a ``ValueError``.
         """
         n_action_samples = kwargs.pop("n_action_samples", None)
+        if "target_network" in kwargs:
+            cls._check_same_target_network(path, kwargs["target_network"], custom_objects)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if n_action_samples is not None:
             model.n_action_samples = n_action_samples
         return model
+
+    @staticmethod
+    def _check_same_target_network(
+        path: str | pathlib.Path | io.BufferedIOBase, target_network: Any, custom_objects: dict[str, Any] | None
+    ) -> None:
+        """
+        ``load(path, target_network=...)`` can only repeat the saved choice: a target network is a second set of saved
+        parameters, which a model saved without one lacks (and one saved with one would leave unused).
+        """
+        target_network = check_bool("target_network", target_network)
+        start = path.tell() if isinstance(path, io.BufferedIOBase) else None
+        data, _, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device="cpu")
+        if isinstance(path, io.BufferedIOBase) and start is not None:
+            path.seek(start)  # SB3's load reads the same file object next
+        saved = bool(data.get("target_network", True)) if data else True
+        if target_network != saved:
+            raise ValueError(
+                f"load(..., target_network={target_network!r}): the model was saved with target_network={saved!r}, and "
+                "this setting changes the saved parameters (a target network is a second copy of the coefficient "
+                "networks). Load it as saved, or train a new model with the other setting."
+            )
 
     def _setup_model(self) -> None:
         # load() sets these attributes directly, from the saved data and a load(path, key=value) override, without

@@ -139,6 +139,20 @@ def check_normalization(normalization: Any, normalization_kwargs: Any) -> None:
             EnsembleMLP(1, 1, 1, [1], nn.Tanh, normalization, normalization_kwargs)
         except TypeError as error:
             raise ValueError(f"normalization_kwargs={normalization_kwargs} for {normalization!r}: {error}") from None
+        settings = normalization_kwargs or {}
+        # the layers take these as given (a zero eps divides by zero; a momentum above 1 diverges)
+        if "eps" in settings:
+            check_finite_number("normalization_kwargs['eps']", settings["eps"], minimum=0.0, strictly=True)
+        if "momentum" in settings:
+            momentum = check_finite_number("normalization_kwargs['momentum']", settings["momentum"], 0.0, strictly=True)
+            if momentum > 1:
+                raise ValueError(f"normalization_kwargs['momentum'] must be in (0, 1], got {momentum!r}")
+        if "warmup_steps" in settings:
+            warmup = check_finite_number("normalization_kwargs['warmup_steps']", settings["warmup_steps"], minimum=0.0)
+            if not float(warmup).is_integer():
+                raise ValueError(f"normalization_kwargs['warmup_steps'] must be a whole number, got {warmup!r}")
+        if "affine" in settings:
+            check_bool("normalization_kwargs['affine']", settings["affine"])
 
 
 class CoefficientNetwork(BaseModel):
