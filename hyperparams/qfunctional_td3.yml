@@ -2,7 +2,8 @@
 # default). Every entry is the paper's, as in hyperparams/paper/qfunctional_td3.yml, except that the Hopper-v5,
 # Walker2d-v5, HalfCheetah-v5 and Ant-v5 entries take the sample-efficiency study's choice: lr 1e-3 and 5k random
 # warm-up steps (the variant `lr1e-3_ls5k`, chosen on Hopper-v5 seeds 100-102 by a rule written before its screens:
-# benchmarks/results/ablations_Hopper-v5_100k.md). The constrained tasks at the end keep the paper's settings.
+# benchmarks/results/ablations_Hopper-v5_100k.md; run on one HalfCheetah-v5 seed, and untried on Walker2d-v5 and
+# Ant-v5 until the study's runs). The constrained tasks at the end keep the paper's settings.
 # The paper's settings (QFunctionalTD3, the TD3 analogue: two critics, the target is the mean of the top 1 % = 10 of
 # 1000 samples). Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
 # rank-3 Legendre basis, [256, 256] tanh coefficient network, 1000 samples to act and to bootstrap,
