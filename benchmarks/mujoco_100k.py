@@ -92,29 +92,32 @@ def random_return(env_id: str, episodes: int = 10, seed: int = 0) -> float:
 
 def aggregate_scores(
     finals: dict[str, dict[str, np.ndarray]], baseline: str, randoms: dict[str, float]
-) -> tuple[dict[str, np.ndarray], list[str], int]:
+) -> tuple[dict[str, np.ndarray], list[str], int, list[str]]:
     """
     Normalised scores ``[n_seeds, n_tasks]`` per algorithm, over the tasks where every algorithm has runs, with the
-    same number of seeds on each (the smallest): ``(return - random) / (IQM of baseline - random)``.
+    same number of seeds on each (the smallest, the first seeds of each): ``(return - random) / (IQM of baseline -
+    random)``, the baseline's IQM taken over those same seeds (so that its own normalised IQM is 1 on each task).
+    A task where the baseline does not beat the random policy has no scale, and is left out.
 
-    :param finals: task -> algorithm label -> final returns ``[n_seeds]``
-    :return: the scores, the tasks used and the number of seeds
+    :param finals: task -> algorithm label -> final returns ``[n_seeds]``, in seed order
+    :return: the scores, the tasks used, the number of seeds, and the tasks left out for want of a scale
     """
     from rliable import metrics
 
     labels = sorted({label for per_task in finals.values() for label in per_task})
     tasks = [task for task, per_task in finals.items() if all(label in per_task for label in labels)]
     if not tasks or baseline not in labels:
-        return {}, [], 0
+        return {}, [], 0, []
     n_seeds = min(len(finals[task][label]) for task in tasks for label in labels)
+    scales = {task: metrics.aggregate_iqm(finals[task][baseline][:n_seeds].reshape(-1, 1)) - randoms[task] for task in tasks}
+    unscaled = [task for task in tasks if not scales[task] > 0]
+    tasks = [task for task in tasks if task not in unscaled]
     scores = {}
     for label in labels:
-        columns = []
-        for task in tasks:
-            scale = metrics.aggregate_iqm(finals[task][baseline].reshape(-1, 1)) - randoms[task]
-            columns.append((finals[task][label][:n_seeds] - randoms[task]) / scale)
-        scores[label] = np.stack(columns, axis=1)
-    return scores, tasks, n_seeds
+        columns = [(finals[task][label][:n_seeds] - randoms[task]) / scales[task] for task in tasks]
+        if columns:
+            scores[label] = np.stack(columns, axis=1)
+    return scores, tasks, n_seeds, unscaled
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -184,8 +187,10 @@ def aggregate_lines(finals: dict[str, dict[str, np.ndarray]], randoms: dict[str,
     from rliable import library as rly
     from rliable import metrics
 
-    scores, tasks, n_seeds = aggregate_scores(finals, "td3", randoms)
+    scores, tasks, n_seeds, unscaled = aggregate_scores(finals, "td3", randoms)
     lines = ["", "## Aggregate over tasks (random = 0, TD3's IQM = 1 on each task)", ""]
+    if unscaled:
+        lines += [f"Left out: {', '.join(unscaled)}, where TD3's IQM does not beat the random policy (no scale).", ""]
     if not scores or n_seeds < 2:
         return [*lines, "Not enough finished runs yet: every algorithm needs at least 2 seeds on a common task."]
     point, intervals = rly.get_interval_estimates(

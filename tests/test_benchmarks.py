@@ -417,12 +417,25 @@ def test_mujoco_100k_normalises_each_task_by_random_and_td3():
         "B": {"td3": np.array([10.0, 10.0, 10.0, 10.0]), "qfunctional_td3": np.array([0.0, 5.0, 10.0, 20.0])},
         "C": {"td3": np.array([1.0, 2.0])},  # not every algorithm: left out of the aggregate
     }
-    scores, tasks, n_seeds = mujoco_100k.aggregate_scores(finals, "td3", {"A": 0.0, "B": -10.0, "C": 0.0})
-    assert tasks == ["A", "B"] and n_seeds == 4
+    randoms = {"A": 0.0, "B": -10.0, "C": 0.0, "D": 50.0}
+    scores, tasks, n_seeds, unscaled = mujoco_100k.aggregate_scores(finals, "td3", randoms)
+    assert tasks == ["A", "B"] and n_seeds == 4 and unscaled == []
     np.testing.assert_allclose(scores["qfunctional_td3"][:, 0], 2.0)  # 500 over TD3's IQM of 250
     np.testing.assert_allclose(scores["qfunctional_td3"][:, 1], [0.5, 0.75, 1.0, 1.5])  # from random = -10
-    lines = mujoco_100k.aggregate_lines(finals, {"A": 0.0, "B": -10.0, "C": 0.0}, reps=200)
+    lines = mujoco_100k.aggregate_lines(finals, randoms, reps=200)
     assert any(line.startswith("| qfunctional_td3 > td3 |") for line in lines)
+    assert any(line.startswith("| td3 | 1.00 [") for line in lines)  # the baseline's own normalised IQM
+
+    # more TD3 seeds than the others: TD3 is scaled on the seeds the aggregate uses, so its own score is still 1
+    finals["A"]["td3"] = np.array([100.0, 200.0, 300.0, 400.0, 5000.0, 5000.0])
+    scores, _, n_seeds, _ = mujoco_100k.aggregate_scores(finals, "td3", randoms)
+    assert n_seeds == 4
+    np.testing.assert_allclose(scores["td3"][:, 0], [0.4, 0.8, 1.2, 1.6])  # over the IQM of the first 4: 250
+    # a task where TD3 does not beat the random policy has no scale: left out, and the report says so
+    finals["D"] = {"td3": np.full(4, 40.0), "qfunctional_td3": np.full(4, 60.0)}
+    scores, tasks, _, unscaled = mujoco_100k.aggregate_scores(finals, "td3", randoms)
+    assert tasks == ["A", "B"] and unscaled == ["D"] and np.isfinite(scores["qfunctional_td3"]).all()
+    assert any(line.startswith("Left out: D, where TD3") for line in mujoco_100k.aggregate_lines(finals, randoms, 200))
 
 
 def test_constrained_smoke_reports_the_infeasible_actions_each_algorithm_sent(tmp_path):
