@@ -89,6 +89,30 @@ def test_refinement_never_returns_a_worse_action_and_stays_in_bounds(name, actio
     assert (recomputed > best_sampled + 1e-4).float().mean() > 0.5  # and it usually improves on the samples
 
 
+@pytest.mark.parametrize(
+    "optimizer",
+    [
+        GradientAscentOptimizer(step_size=2.0, n_iterations=5),  # every first step leaves the box: clipping matters
+        GradientAscentOptimizer(n_starts=1, n_iterations=1),
+        CEMOptimizer(n_samples=8, n_elites=2, n_iterations=4, min_std=1.0),  # wide Gaussians: most draws are clipped
+        CEMOptimizer(n_samples=2, n_elites=1, n_iterations=1),
+    ],
+)
+@pytest.mark.parametrize("masked", [False, True])
+def test_refinement_is_never_worse_and_in_bounds_at_extreme_settings_and_from_masked_candidates(optimizer, masked):
+    basis, coefficients, candidates, q_values = random_problem(6, seed=7)
+    if masked:  # as under an action constraint: infeasible candidates carry -inf, at least one feasible per state
+        generator = th.Generator().manual_seed(0)
+        infeasible = th.rand(q_values.shape, generator=generator) < 0.9
+        infeasible[:, 0] = False
+        q_values = q_values.masked_fill(infeasible, -th.inf)
+    actions, values = optimizer.refine(coefficients, basis, candidates, q_values)
+    assert th.isfinite(actions).all() and actions.min() >= -1 and actions.max() <= 1
+    recomputed = (basis(actions) * coefficients).sum(dim=-1)
+    th.testing.assert_close(values, recomputed, rtol=1e-5, atol=1e-5)
+    assert (recomputed >= q_values.max(dim=1).values - 1e-5).all()
+
+
 @pytest.mark.parametrize("optimizer", [GradientAscentOptimizer(n_iterations=30), CEMOptimizer(n_iterations=6)])
 def test_refinement_finds_the_maximiser_of_a_concave_q(optimizer):
     # Q(a) = -||a - target||^2 is a rank-2 polynomial: 1 term, 3 linear terms, 3 squares (the cross terms are 0)
