@@ -7,7 +7,7 @@ faster at a 100k-step budget (the options of CrossQ's critic, action optimizers,
 Every variant is the paper's setting for the task (``hyperparams/paper/qfunctional_td3.yml``) with the overrides
 listed in ``VARIANTS``; each override set is named once and the variants build on each other, so the table reads as
 a path from the paper's settings to the chosen one. Settings are chosen on seeds that are not reported (100 and up,
-by default): the study's reported runs use seeds 0-4.
+by default): the study's reported runs use seeds 0-2 (0-4 where intervals overlap).
 
 Runs go through the compare tool's machinery (one zoo process per run, resumable and lockable: see
 ``python -m sb3_qfunctional.compare --help``); ``--only`` trains a subset, and the report always covers every variant,

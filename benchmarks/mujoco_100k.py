@@ -2,7 +2,9 @@
 The sample-efficiency study: the recommended ``QFunctionalTD3`` against RL Zoo's tuned TD3 and SAC on four MuJoCo tasks
 at 100k steps.
 
-    python -m benchmarks.mujoco_100k --seeds 5
+    python -m benchmarks.mujoco_100k --seeds 3
+
+(3 seeds is what the results file reports; ``--seeds 5``, the default, adds seeds 3-4 where the intervals overlap.)
 
 Every (task, algorithm, seed) is one compare-tool run (``python -m sb3_qfunctional.compare``: same log folder, same
 folders, resumable and lockable, so the two tools share runs), with this package's default hyperparameter set:
@@ -20,7 +22,9 @@ Reported with rliable (Agarwal et al., 2021):
 - the probability of improvement of the chosen configuration over TD3 and over SAC, with its confidence interval;
 - learning curves.
 
-Aggregates use the tasks where every algorithm has finished runs, and the same number of seeds per task (the smallest).
+Aggregates use the tasks where every algorithm has finished runs, and the same number of seeds per task (the smallest,
+TD3's scale taken over those seeds too); a task where TD3 does not beat the random policy has no scale and is left
+out, with a line in the report saying so.
 Writes ``mujoco_100k.{md,png,csv}`` to ``--output-dir``; the CSV has one row per finished run, with the columns
 ``env,algo,variant,seed,steps,final_return``.
 """
