@@ -47,6 +47,7 @@ from sb3_qfunctional.compare import (
     report_header,
     results_row,
     run_from_args,
+    seeded_bootstrap,
     summarise,
     unfinished_lines,
 )
@@ -197,9 +198,13 @@ def aggregate_lines(finals: dict[str, dict[str, np.ndarray]], randoms: dict[str,
         lines += [f"Left out: {', '.join(unscaled)}, where TD3's IQM does not beat the random policy (no scale).", ""]
     if not scores or n_seeds < 2:
         return [*lines, "Not enough finished runs yet: every algorithm needs at least 2 seeds on a common task."]
-    point, intervals = rly.get_interval_estimates(
-        scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps, confidence_interval_size=0.95
-    )
+    with seeded_bootstrap():
+        point, intervals = rly.get_interval_estimates(
+            scores,
+            lambda x: np.array([metrics.aggregate_iqm(x)]),
+            reps=reps,
+            confidence_interval_size=0.95,
+        )
     lines += [f"Tasks: {', '.join(tasks)}; {n_seeds} seeds each.", "", "| algorithm | normalised IQM [95 % CI] |",
               "|---|---|"]  # fmt: skip
     lines += [f"| {label} | {point[label][0]:.2f} [{intervals[label][0, 0]:.2f}, {intervals[label][1, 0]:.2f}] |"
@@ -207,7 +212,8 @@ def aggregate_lines(finals: dict[str, dict[str, np.ndarray]], randoms: dict[str,
     pairs = {f"{CHOSEN} > {other}": (scores[CHOSEN], scores[other]) for other in ("td3", "sac")
              if CHOSEN in scores and other in scores}  # fmt: skip
     if pairs:
-        improvement, improvement_ci = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps)
+        with seeded_bootstrap():
+            improvement, improvement_ci = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps)
         lines += ["", "| probability of improvement | P [95 % CI] |", "|---|---|"]
         lines += [f"| {name} | {float(np.squeeze(improvement[name])):.2f} [{improvement_ci[name][0, 0]:.2f}, "
                   f"{improvement_ci[name][1, 0]:.2f}] |" for name in pairs]  # fmt: skip

@@ -38,6 +38,7 @@ models (``policy_quality``, ``sampling_sweep``) need its log folder.
 """
 
 import argparse
+import contextlib
 import datetime
 import hashlib
 import json
@@ -49,7 +50,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -559,15 +560,40 @@ def _mean_speed(steps: int, seconds: list[float]) -> float:
     return float(np.mean(known)) if known else float("nan")
 
 
+#: The seed of every bootstrap in the reports, so that a report rewritten from the same runs has the same intervals.
+BOOTSTRAP_SEED = 0
+
+
+@contextlib.contextmanager
+def seeded_bootstrap() -> Iterator[None]:
+    """
+    Seeds rliable's bootstraps with ``BOOTSTRAP_SEED`` for the block. Its stratified bootstraps draw from numpy's
+    global generator (they ignore ``random_state=``), so that one is seeded, and its state restored after.
+    """
+    state = np.random.get_state()
+    np.random.seed(BOOTSTRAP_SEED)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def iqm_with_ci(final_returns: dict[str, np.ndarray], reps: int) -> dict[str, tuple[float, float, float]]:
-    """IQM over seeds and its 95 % stratified-bootstrap confidence interval, per algorithm (rliable)."""
+    """
+    IQM over seeds and its 95 % stratified-bootstrap confidence interval, per algorithm (rliable). The bootstrap is
+    seeded (``BOOTSTRAP_SEED``): the same returns give the same interval.
+    """
     from rliable import library as rly
     from rliable import metrics
 
     scores = {algo: values.reshape(-1, 1) for algo, values in final_returns.items()}
-    point, intervals = rly.get_interval_estimates(
-        scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps, confidence_interval_size=0.95
-    )
+    with seeded_bootstrap():
+        point, intervals = rly.get_interval_estimates(
+            scores,
+            lambda x: np.array([metrics.aggregate_iqm(x)]),
+            reps=reps,
+            confidence_interval_size=0.95,
+        )
     return {algo: (float(point[algo][0]), float(intervals[algo][0, 0]), float(intervals[algo][1, 0])) for algo in scores}
 
 

@@ -21,6 +21,7 @@ from sb3_qfunctional.compare import (
     DEFAULT_OUTPUT_DIR,
     Run,
     Variant,
+    iqm_with_ci,
     portable,
     run_all,
     run_counts,
@@ -424,6 +425,7 @@ def test_mujoco_100k_normalises_each_task_by_random_and_td3():
     np.testing.assert_allclose(scores["qfunctional_td3"][:, 0], 2.0)  # 500 over TD3's IQM of 250
     np.testing.assert_allclose(scores["qfunctional_td3"][:, 1], [0.5, 0.75, 1.0, 1.5])  # from random = -10
     lines = mujoco_100k.aggregate_lines(finals, randoms, reps=200)
+    assert mujoco_100k.aggregate_lines(finals, randoms, reps=200) == lines  # seeded bootstrap: the same intervals
     assert any(line.startswith("| qfunctional_td3 > td3 |") for line in lines)
     assert any(line.startswith("| td3 | 1.00 [") for line in lines)  # the baseline's own normalised IQM
 
@@ -437,6 +439,18 @@ def test_mujoco_100k_normalises_each_task_by_random_and_td3():
     scores, tasks, _, unscaled = mujoco_100k.aggregate_scores(finals, "td3", randoms)
     assert tasks == ["A", "B"] and unscaled == ["D"] and np.isfinite(scores["qfunctional_td3"]).all()
     assert any(line.startswith("Left out: D, where TD3") for line in mujoco_100k.aggregate_lines(finals, randoms, 200))
+
+
+def test_iqm_intervals_are_the_same_each_time_a_report_is_rewritten():
+    finals = {"a": np.array([1.0, 5.0, 2.0, 9.0, 3.0]), "b": np.array([0.0, 1.0, 0.5])}
+    np.random.seed(1)
+    first = iqm_with_ci(finals, reps=500)
+    after = np.random.rand()
+    np.random.seed(2)  # another global state: the same intervals, and the global generator is left as it was
+    assert iqm_with_ci(finals, reps=500) == first
+    np.random.seed(1)
+    assert np.random.rand() == after
+    assert first["a"][1] < first["a"][0] < first["a"][2]  # a real interval around the point estimate
 
 
 def test_constrained_smoke_reports_the_infeasible_actions_each_algorithm_sent(tmp_path):
