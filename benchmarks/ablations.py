@@ -72,9 +72,10 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
 #: The variant the Hopper-v5 study chose, by the rule written down before its screens ran (the notes of
 #: ``benchmarks/results/ablations_Hopper-v5_100k.md``), and the tasks whose entries in the shipped
 #: ``hyperparams/qfunctional_td3.yml`` take its overrides: the study's four tasks, and each recheck task where the
-#: choice was not worse than the paper's settings (Pendulum-v1). Every other entry there keeps the paper's settings.
+#: choice was not worse than the paper's settings (Pendulum-v1, LunarLanderContinuous-v3). Every other entry there
+#: keeps the paper's settings. ``QFunctionalTD3``'s class defaults hold the same overrides.
 CHOSEN = "lr1e-3_ls5k"
-CHOSEN_TASKS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5", "Pendulum-v1")
+CHOSEN_TASKS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5", "Pendulum-v1", "LunarLanderContinuous-v3")
 
 
 def chosen_overrides() -> dict[str, object]:

@@ -30,7 +30,8 @@ CONFIGURATIONS = ("QFunctionalTD3", "QFunctionalTD3 (compile_update)", "TD3", "T
 
 
 def make_model(name: str, env_id: str, learning_starts: int, seed: int) -> Any:
-    """Build one of the compared configurations (paper settings; only learning_starts is shortened)."""
+    """Build one of the compared configurations (class defaults, whose learning rate does not change the cost; batch 512
+    and learning_starts as given)."""
     common: dict[str, Any] = dict(batch_size=512, buffer_size=100_000, learning_starts=learning_starts, seed=seed)
     if name == "QFunctionalTD3":
         return QFunctionalTD3("QFPolicy", env_id, **common)

@@ -1,10 +1,12 @@
 # The recommended settings of this package (what `python -m sb3_qfunctional.zoo train` and the compare tool use by
 # default). Every entry is the paper's, as in hyperparams/paper/qfunctional_td3.yml, except that the Hopper-v5,
-# Walker2d-v5, HalfCheetah-v5, Ant-v5 and Pendulum-v1 entries take the sample-efficiency study's choice: lr 1e-3 and
-# 5k random warm-up steps (the variant `lr1e-3_ls5k`, chosen on Hopper-v5 seeds 100-102 by a rule written before its
-# screens: benchmarks/results/ablations_Hopper-v5_100k.md; run on one HalfCheetah-v5 seed, and untried on Walker2d-v5
-# and Ant-v5 until the study's runs). Pendulum-v1 takes it because its recheck found it no worse there
-# (benchmarks/results/ablations_Pendulum-v1_20k.md). The constrained tasks at the end keep the paper's settings.
+# Walker2d-v5, HalfCheetah-v5, Ant-v5, Pendulum-v1 and LunarLanderContinuous-v3 entries take the sample-efficiency
+# study's choice: lr 1e-3 and 5k random warm-up steps (the variant `lr1e-3_ls5k`, chosen on Hopper-v5 seeds 100-102
+# by a rule written before its screens: benchmarks/results/ablations_Hopper-v5_100k.md; on the other three tasks it
+# ran on one HalfCheetah-v5 seed before the study's runs, benchmarks/results/mujoco_100k.md), which are also
+# QFunctionalTD3's class defaults. Pendulum-v1 and LunarLanderContinuous-v3 take it because their rechecks found it
+# no worse there (benchmarks/results/ablations_Pendulum-v1_20k.md, ablations_LunarLanderContinuous-v3_100k.md).
+# The constrained tasks at the end keep the paper's settings.
 # The paper's settings (QFunctionalTD3, the TD3 analogue: two critics, the target is the mean of the top 1 % = 10 of
 # 1000 samples). Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
 # rank-3 Legendre basis, [256, 256] tanh coefficient network, 1000 samples to act and to bootstrap,
@@ -58,10 +60,10 @@ Reacher-v5:
 LunarLanderContinuous-v3:
   n_timesteps: 300000
   policy: 'QFPolicy'
-  learning_rate: !!float 1e-4
+  learning_rate: !!float 1e-3
   batch_size: 512
   buffer_size: 500000
-  learning_starts: 10000
+  learning_starts: 5000
   tau: 0.005
   gamma: 0.99
   train_freq: 1

@@ -3,7 +3,9 @@ Train a Q-functional agent on a Gymnasium task, save it, and evaluate its determ
 
     python -m sb3_qfunctional.train --algo qfunctional_td3 --env Pendulum-v1 --timesteps 20000
 
-Hyperparameters are the paper's Table 2 defaults unless given on the command line.
+Hyperparameters are the class defaults unless given on the command line: the paper's Table 2, except that
+QFunctionalTD3 takes learning rate 1e-3 and 5000 random warm-up steps (the paper: 1e-4 and 10,000), the
+sample-efficiency study's choice. ``sb3_qfunctional.paper.hyperparams()`` holds the paper's exact settings.
 """
 
 import argparse
@@ -28,8 +30,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--timesteps", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-envs", type=int, default=1)
-    parser.add_argument("--learning-rate", type=float, default=None, help="default: 1e-4 (paper)")
-    parser.add_argument("--learning-starts", type=int, default=None, help="default: 10000 (paper)")
+    parser.add_argument(
+        "--learning-rate", type=float, default=None, help="default: 1e-3 (qfunctional_td3), 1e-4 (qfunctional, paper)"
+    )
+    parser.add_argument(
+        "--learning-starts", type=int, default=None, help="default: 5000 (qfunctional_td3), 10000 (qfunctional, paper)"
+    )
     parser.add_argument("--eval-freq", type=int, default=5000, help="evaluate every this many steps (0: only at the end)")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--save-path", default=None, help="default: logs/<algo>_<env>")

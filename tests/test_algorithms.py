@@ -42,10 +42,13 @@ def test_mlp_aliases_learn_and_predict_in_the_env_bounds(algo, policy):
     assert np.all(action >= env.action_space.low) and np.all(action <= env.action_space.high)
 
 
-def test_default_hyperparameters_are_the_papers_table_2():
+def test_default_hyperparameters_are_the_papers_table_2_with_the_studys_lr_and_warm_up_for_td3():
+    qf = QFunctional("QFPolicy", "Pendulum-v1", policy_kwargs=dict(bank_size=5000))
+    assert (qf.learning_rate, qf.learning_starts, qf.batch_size, qf.buffer_size) == (1e-4, 10_000, 512, 500_000)
+    assert qf.policy.n_critics == 1
     model = QFunctionalTD3("QFPolicy", "Pendulum-v1", policy_kwargs=dict(bank_size=5000))
-    assert (model.learning_rate, model.batch_size, model.tau, model.gamma) == (1e-4, 512, 0.005, 0.99)
-    assert (model.buffer_size, model.learning_starts) == (500_000, 10_000)
+    assert (model.learning_rate, model.batch_size, model.tau, model.gamma) == (1e-3, 512, 0.005, 0.99)
+    assert (model.buffer_size, model.learning_starts) == (500_000, 5000)
     assert (model.n_action_samples, model.n_bootstrap_samples, model.top_n) == (1000, 1000, 10)
     assert model.exploration_noise == 0.05
     assert isinstance(model.action_noise, NormalActionNoise)
@@ -58,7 +61,6 @@ def test_default_hyperparameters_are_the_papers_table_2():
         th.nn.Tanh,
     )
     assert policy.n_critics == 2
-    assert QFunctional("QFPolicy", "Pendulum-v1", policy_kwargs=dict(bank_size=5000)).policy.n_critics == 1
 
 
 @pytest.mark.parametrize(("n_bootstrap_samples", "expected"), [(1000, 10), (50, 1), (250, 2)])

@@ -15,7 +15,7 @@ import yaml
 from torch import nn
 
 from benchmarks import ablations, action_optimizers, policy_quality, sampling_sweep, speed, sweeps
-from sb3_qfunctional import QFunctionalTD3, reporting
+from sb3_qfunctional import QFunctional, QFunctionalTD3, paper, reporting
 from sb3_qfunctional.compare import (
     ARCHIVE_FOLDER_NAME,
     DEFAULT_OUTPUT_DIR,
@@ -206,6 +206,22 @@ def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_stu
         if env_id in ablations.CHOSEN_TASKS:
             expected = {**expected, **overrides}
         assert settings == expected, env_id
+
+
+def test_qfunctional_td3s_class_defaults_are_the_papers_with_the_chosen_overrides():
+    """The class defaults took the study's choice once its rechecks passed; ``QFunctional`` keeps the paper's."""
+    overrides = ablations.chosen_overrides()
+    assert overrides and set(overrides) < set(paper.hyperparams("qfunctional_td3"))
+    for algo, cls, changed in (("qfunctional_td3", QFunctionalTD3, overrides), ("qfunctional", QFunctional, {})):
+        default = cls("QFPolicy", "Pendulum-v1", policy_kwargs=dict(bank_size=1000))
+        settings = {**paper.hyperparams(algo), **changed}
+        settings["policy_kwargs"] = {**settings["policy_kwargs"], "bank_size": 1000}
+        explicit = cls("QFPolicy", "Pendulum-v1", **settings)
+        for name in settings:
+            if name != "policy_kwargs":
+                assert getattr(default, name) == getattr(explicit, name), (algo, name)
+        for name in ("basis", "net_arch", "activation_fn", "normalization", "n_critics"):
+            assert repr(getattr(default.policy, name)) == repr(getattr(explicit.policy, name)), (algo, name)
 
 
 def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):

@@ -155,7 +155,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
     with a network that outputs the coefficients of a basis over actions. There is no actor network: actions
     and state values come from evaluating many sampled actions at once (one matrix product).
 
-    Defaults follow the paper's Table 2.
+    Defaults follow the paper's Table 2 (``QFunctionalTD3`` changes the learning rate and the warm-up: see its
+    docstring).
 
     :param policy: The policy model to use (``"QFPolicy"``/``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``)
     :param env: The environment to learn from (if registered in Gym, can be str); its action space must be a bounded Box

@@ -20,6 +20,11 @@ class QFunctionalTD3(BaseQFunctional):
 
     Paper: "Q-functionals for Value-Based Continuous Control", He, Lobel et al., AAAI 2023
 
+    Defaults: the paper's Table 2 except ``learning_rate=1e-3`` and ``learning_starts=5000`` (the paper: 1e-4 and
+    10,000), the sample-efficiency study's choice (``benchmarks/results/ablations_Hopper-v5_100k.md``), which its
+    rechecks found no worse on Pendulum-v1 and LunarLanderContinuous-v3. ``sb3_qfunctional.paper.hyperparams()``
+    gives the paper's exact settings.
+
     :param top_n: how many of the best sampled target values to average; ``None`` means 1 % of
         ``n_bootstrap_samples`` (at least 1), i.e. 10 for the default 1000 samples. Unused with ``ent_coef``, where
         the soft value of Eq. 7 replaces the top-n mean.
@@ -33,9 +38,9 @@ class QFunctionalTD3(BaseQFunctional):
         self,
         policy: str | type[QFunctionalPolicy],
         env: GymEnv | str | None,
-        learning_rate: float | Schedule = 1e-4,
+        learning_rate: float | Schedule = 1e-3,
         buffer_size: int = 500_000,
-        learning_starts: int = 10_000,
+        learning_starts: int = 5000,
         batch_size: int = 512,
         tau: float = 0.005,
         gamma: float = 0.99,
