@@ -42,6 +42,7 @@ from sb3_qfunctional.compare import (
     Summary,
     Variant,
     add_run_arguments,
+    bootstrap_iqm,
     draw_curves,
     iqm_with_ci,
     report_header,
@@ -198,13 +199,7 @@ def aggregate_lines(finals: dict[str, dict[str, np.ndarray]], randoms: dict[str,
         lines += [f"Left out: {', '.join(unscaled)}, where TD3's IQM does not beat the random policy (no scale).", ""]
     if not scores or n_seeds < 2:
         return [*lines, "Not enough finished runs yet: every algorithm needs at least 2 seeds on a common task."]
-    with seeded_bootstrap():
-        point, intervals = rly.get_interval_estimates(
-            scores,
-            lambda x: np.array([metrics.aggregate_iqm(x)]),
-            reps=reps,
-            confidence_interval_size=0.95,
-        )
+    point, intervals = bootstrap_iqm(scores, reps)
     lines += [f"Tasks: {', '.join(tasks)}; {n_seeds} seeds each.", "", "| algorithm | normalised IQM [95 % CI] |",
               "|---|---|"]  # fmt: skip
     lines += [f"| {label} | {point[label][0]:.2f} [{intervals[label][0, 0]:.2f}, {intervals[label][1, 0]:.2f}] |"

@@ -578,22 +578,27 @@ def seeded_bootstrap() -> Iterator[None]:
         np.random.set_state(state)
 
 
+def bootstrap_iqm(scores: dict[str, np.ndarray], reps: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """
+    rliable's IQM of each ``[runs, tasks]`` score array and its 95 % stratified-bootstrap interval, seeded
+    (``seeded_bootstrap``): ``(point, intervals)``, as ``get_interval_estimates`` returns them.
+    """
+    from rliable import library as rly
+    from rliable import metrics
+
+    with seeded_bootstrap():
+        return rly.get_interval_estimates(
+            scores, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps, confidence_interval_size=0.95
+        )
+
+
 def iqm_with_ci(final_returns: dict[str, np.ndarray], reps: int) -> dict[str, tuple[float, float, float]]:
     """
     IQM over seeds and its 95 % stratified-bootstrap confidence interval, per algorithm (rliable). The bootstrap is
     seeded (``BOOTSTRAP_SEED``): the same returns give the same interval.
     """
-    from rliable import library as rly
-    from rliable import metrics
-
     scores = {algo: values.reshape(-1, 1) for algo, values in final_returns.items()}
-    with seeded_bootstrap():
-        point, intervals = rly.get_interval_estimates(
-            scores,
-            lambda x: np.array([metrics.aggregate_iqm(x)]),
-            reps=reps,
-            confidence_interval_size=0.95,
-        )
+    point, intervals = bootstrap_iqm(scores, reps)
     return {algo: (float(point[algo][0]), float(intervals[algo][0, 0]), float(intervals[algo][1, 0])) for algo in scores}
 
 
