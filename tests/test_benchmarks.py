@@ -358,8 +358,10 @@ def test_every_ablation_variant_builds_a_model():
         overrides = parser.parse_args(["-params", *variant.params]).params if variant.params else {}
         if "policy_kwargs" in overrides:  # the zoo evaluates it later, with nn in scope
             overrides["policy_kwargs"] = eval(overrides["policy_kwargs"], {"nn": nn})
-        model = QFunctionalTD3("QFPolicy", "Hopper-v5", **{**overrides, "buffer_size": 100})
+        # on top of the paper's settings, as the ablations run them (``hyperparams/paper``), not the class defaults
+        model = QFunctionalTD3("QFPolicy", "Hopper-v5", **{**paper.hyperparams(), **overrides, "buffer_size": 100})
         assert model.learning_rate == overrides.get("learning_rate", 1e-4), variant.label
+        assert model.learning_starts == overrides.get("learning_starts", 10_000), variant.label
 
 
 def test_action_optimizers_smoke_measures_every_method(tmp_path):

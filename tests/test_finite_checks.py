@@ -65,7 +65,8 @@ def test_rewards_that_overflow_the_squared_td_error_stop_at_the_first_update(alg
         model.learn(200)
     message = str(error.value)
     assert "the critic loss became non-finite (NaN or inf) at update 1 (env step 51)" in message
-    assert "the largest |reward| in that batch was 1e+30" in message and "learning rate (0.0001)" in message
+    assert "the largest |reward| in that batch was 1e+30" in message
+    assert f"learning rate ({model.learning_rate:.3g})" in message
     assert model._n_updates == 1  # training stopped at the first train() call
 
 
