@@ -190,9 +190,9 @@ def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
 
 def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_studied_tasks():
     """
-    The entries of ``CHOSEN_TASKS`` (the four MuJoCo tasks, and Pendulum-v1 after its recheck) in the shipped
-    ``qfunctional_td3.yml`` are the paper's with the overrides the ablations chose; every other entry, the constrained
-    tasks' included, is the paper's.
+    The entries of ``CHOSEN_TASKS`` (the four MuJoCo tasks, and the recheck tasks where the choice was not worse) in
+    the shipped ``qfunctional_td3.yml`` are the paper's with the overrides the ablations chose; every other entry, the
+    constrained tasks' included, is the paper's.
     """
     from sb3_qfunctional.envs.restricted import CONSTRAINED_TASKS
 
