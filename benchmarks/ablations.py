@@ -2,7 +2,7 @@
 Ablations for the sample-efficiency study: which changes to the paper's ``QFunctionalTD3`` settings make it learn
 faster at a 100k-step budget (the options of CrossQ's critic, action optimizers, and ordinary keywords).
 
-    python -m benchmarks.ablations --env Hopper-v5 --steps 100000 --seeds 3 --first-seed 100
+    python -m benchmarks.ablations --env Hopper-v5 --steps 100000 --seeds 3 --first-seed 100 --eval-episodes 10
 
 Every variant is the paper's setting for the task (``hyperparams/paper/qfunctional_td3.yml``) with the overrides
 listed in ``VARIANTS``; each override set is named once and the variants build on each other, so the table reads as

@@ -9,7 +9,8 @@ Tasks (``sb3_qfunctional.envs.restricted``): ``HopperRestricted-v5`` (Q3C's unio
 and ``HalfCheetahPowerLimit-v5`` (``sum_i |w_i a_i| <= 20``, state-dependent). Every (task, algorithm, seed) is one
 compare-tool run (``python -m sb3_qfunctional.compare``: resumable, lockable and archived), with this package's
 default hyperparameter set, whose entries for these tasks are those of the unconstrained task they wrap: RL Zoo's
-tuned ``td3.yml`` and ``sac.yml`` (the zoo's -v4 entries on the -v5 ids), and ``qfunctional_td3.yml`` with
+tuned ``td3.yml`` and ``sac.yml`` (the zoo's -v4 entries on the -v5 ids), and ``qfunctional_td3.yml``'s paper settings
+of the wrapped task (kept from before the study chose, so that the finished runs stay valid) with
 ``Q_FUNCTIONAL_PARAMS`` on top, the best configuration known when the study ran (see ``Q_FUNCTIONAL_NOTE``), the same
 with and without the constraint (``action_constraint:None`` turns it off).
 
@@ -114,7 +115,8 @@ def main(argv: list[str] | None = None) -> Path:
         ),
         "",
         "Settings: this package's default `hyperparams/{algo}.yml`, whose entries for the constrained tasks are those "
-        "of the task they wrap (RL Zoo's tuned TD3 and SAC; its -v4 MuJoCo entries on the -v5 ids). The "
+        "of the task they wrap (RL Zoo's tuned TD3 and SAC; its -v4 MuJoCo entries on the -v5 ids), and for "
+        "QFunctionalTD3 the paper's settings of that task. The "
         f"Q-functionals add `-params {' '.join(Q_FUNCTIONAL_PARAMS)}`: {Q_FUNCTIONAL_NOTE}. `{UNCONSTRAINED}` is the "
         "same agent with `action_constraint:None`: like TD3 and SAC it meets the env's zeroing of infeasible actions. "
         f"Deterministic evaluation every {args.eval_freq} steps over {args.eval_episodes} episodes; final = last "

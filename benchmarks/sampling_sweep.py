@@ -1,11 +1,12 @@
 """
 Paper Figure 6: a trained Q-functional evaluated with different numbers of sampled actions at act time.
 
-The agents are trained once with the package's YAML settings (1000 samples to act and to bootstrap); each is then
-evaluated with ``n_action_samples`` in {1, 10, 100, 1000, 10000} (a fresh fixed candidate set for each setting):
-the mean return of the deterministic policy, the mean Q-value of the selected actions along its own episodes (mean of
-the critics, as the policy acts on it), and the mean Q-value of the actions it selects on one fixed set of states
-(visited by the agent with its trained setting), which compares the settings on the same states.
+The agents are trained once with the paper's YAML settings (``--hyperparams paper``, the default; 1000 samples to act
+and to bootstrap); each is then evaluated with ``n_action_samples`` in {1, 10, 100, 1000, 10000} (a fresh fixed
+candidate set for each setting): the mean return of the deterministic policy, the mean Q-value of the selected actions
+along its own episodes (mean of the critics, as the policy acts on it), and the mean Q-value of the actions it selects
+on one fixed set of states (visited by the agent with its trained setting), which compares the settings on the same
+states.
 
     python -m benchmarks.sampling_sweep
 

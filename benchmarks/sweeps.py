@@ -6,11 +6,12 @@ recomputed for every draw (appendix Figures 3-4: return and wall clock).
     python -m benchmarks.sweeps --env Pendulum-v1 --steps 20000 --seeds 3
     python -m benchmarks.sweeps --env LunarLanderContinuous-v3 --steps 100000 --seeds 3 --sweeps rank basis
 
-Every variant is the package's YAML setting for the task with one entry of ``policy_kwargs`` changed, trained
-through the compare tool's machinery (one zoo process per run, resumable: see ``python -m sb3_qfunctional.compare
---help``). Legendre rank 3 with the bank is the YAML setting itself: it is shared by the three sweeps, and its runs
-are the compare tool's ``qfunctional_td3`` runs (same folders, same command), so a task already compared is not
-trained again.
+Every variant is the paper's YAML setting for the task (``hyperparams/paper/qfunctional_td3.yml``; the default
+``--hyperparams paper``) with one entry of ``policy_kwargs`` changed, trained through the compare tool's machinery
+(one zoo process per run, resumable: see ``python -m sb3_qfunctional.compare --help``). Legendre rank 3 with the bank
+is that YAML setting itself: it is shared by the three sweeps, and its runs are the compare tool's
+``qfunctional_td3`` runs of ``--hyperparams paper`` (same folders, same command), so a task already compared with the
+paper's settings is not trained again.
 
 Writes ``sweeps_<env>_<steps>.{csv,md,png}`` to ``--output-dir``.
 """

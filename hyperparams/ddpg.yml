@@ -1,7 +1,7 @@
 # DDPG baseline with RL Zoo's own tuned settings (rl_zoo3 2.9.2, hyperparams/ddpg.yml), not the paper's.
 # Pendulum-v1, LunarLanderContinuous-v3 and BipedalWalker-v3: the zoo's entries for these ids, unchanged.
 # MuJoCo: the zoo has entries only for the -v4 ids; its shared MuJoCo entry (HalfCheetah-v4, reused by Ant, Hopper,
-# Walker2d and Humanoid) is applied here to the -v5 ids. The paper's baseline settings: hyperparams/paper/td3.yml.
+# Walker2d and Humanoid) is applied here to the -v5 ids. The paper's baseline settings: hyperparams/paper/ddpg.yml.
 
 Pendulum-v1:
   n_timesteps: 20000

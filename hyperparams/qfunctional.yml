@@ -1,13 +1,13 @@
 # The recommended settings of this package (what `python -m sb3_qfunctional.zoo train` and the compare tool use by
-# default). Until the sample-efficiency study (benchmarks/results/mujoco_100k.md) chooses new ones, they are the
-# paper's, as in hyperparams/paper/qfunctional.yml:
+# default). QFunctional is not part of the sample-efficiency study (benchmarks/results/mujoco_100k.md), which chose
+# new settings for QFunctionalTD3 only, so these stay the paper's, as in hyperparams/paper/qfunctional.yml:
 # QFunctional (the DDPG analogue: one critic, the target is the max over 1000 samples).
 # Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
 # rank-3 Legendre basis, [256, 256] tanh coefficient network, 1000 samples to act and to bootstrap,
 # lr 1e-4 (Adam), batch 512, tau 0.005, gamma 0.99, N(0, 0.05) exploration noise, buffer 500k,
 # 10k uniformly random warm-up steps, one gradient step per env step; rewards clipped to +-20 (authors' file).
 # n_timesteps: the paper's text gives no per-task budget (Figure 4 plots 10k-step iterations), so these are
-# the budgets of RL Zoo's published benchmark (shared/reference-notes.md).
+# the budgets of RL Zoo's published benchmark (its `benchmark.md`, in the rl-baselines3-zoo repository).
 
 Pendulum-v1:
   n_timesteps: 20000

@@ -1,7 +1,7 @@
 # DDPG: the paper's SB3 baselines, Table 3: [256, 256] ReLU policy and Q networks, lr 1e-3 (Adam), batch 512,
 # tau 0.005, gamma 0.99, buffer 500k, 10k random warm-up steps, one gradient step per env step, N(0, 0.1) exploration noise.
 # n_timesteps: the paper's text gives no per-task budget (Figure 4 plots 10k-step iterations), so these are
-# the budgets of RL Zoo's published benchmark (shared/reference-notes.md).
+# the budgets of RL Zoo's published benchmark (its `benchmark.md`, in the rl-baselines3-zoo repository).
 
 Pendulum-v1:
   n_timesteps: 20000

@@ -4,7 +4,7 @@
 # lr 1e-4 (Adam), batch 512, tau 0.005, gamma 0.99, N(0, 0.05) exploration noise, buffer 500k,
 # 10k uniformly random warm-up steps, one gradient step per env step; rewards clipped to +-20 (authors' file).
 # n_timesteps: the paper's text gives no per-task budget (Figure 4 plots 10k-step iterations), so these are
-# the budgets of RL Zoo's published benchmark (shared/reference-notes.md).
+# the budgets of RL Zoo's published benchmark (its `benchmark.md`, in the rl-baselines3-zoo repository).
 
 Pendulum-v1:
   n_timesteps: 20000

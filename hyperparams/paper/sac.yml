@@ -2,7 +2,7 @@
 # tau 0.005, gamma 0.99, buffer 500k, 10k random warm-up steps, one gradient step per env step; automatic entropy
 # coefficient (SB3's default); the paper's Table 3 lists no SAC-specific settings.
 # n_timesteps: the paper's text gives no per-task budget (Figure 4 plots 10k-step iterations), so these are
-# the budgets of RL Zoo's published benchmark (shared/reference-notes.md).
+# the budgets of RL Zoo's published benchmark (its `benchmark.md`, in the rl-baselines3-zoo repository).
 
 Pendulum-v1:
   n_timesteps: 20000

@@ -2,7 +2,7 @@
 # tau 0.005, gamma 0.99, buffer 500k, 10k random warm-up steps, one gradient step per env step, N(0, 0.1) exploration
 # noise; target policy smoothing N(0, 0.2) clipped to 0.5 (SB3's defaults, as the paper says).
 # n_timesteps: the paper's text gives no per-task budget (Figure 4 plots 10k-step iterations), so these are
-# the budgets of RL Zoo's published benchmark (shared/reference-notes.md).
+# the budgets of RL Zoo's published benchmark (its `benchmark.md`, in the rl-baselines3-zoo repository).
 
 Pendulum-v1:
   n_timesteps: 20000
