@@ -377,6 +377,15 @@ def test_load_applies_an_n_action_samples_keyword(tmp_path):
     assert loaded.n_action_samples == 250 and loaded.policy.deterministic_candidates.shape == (250, 1)
 
 
+def test_load_checks_top_n_against_new_bootstrap_samples(tmp_path):
+    """A top_n that no longer fits load()'s n_bootstrap_samples is a clear error at load, not a crash in the update."""
+    QFunctionalTD3("QFPolicy", "Pendulum-v1", n_bootstrap_samples=100, top_n=10, **fast()).save(tmp_path / "model")
+    with pytest.raises(ValueError, match=r"top_n=10 cannot exceed n_bootstrap_samples=5"):
+        QFunctionalTD3.load(tmp_path / "model", n_bootstrap_samples=5)
+    loaded = QFunctionalTD3.load(tmp_path / "model", n_bootstrap_samples=5, top_n=2)
+    assert (loaded.n_bootstrap_samples, loaded.top_n) == (5, 2)
+
+
 def test_a_saved_high_dimensional_model_loads_with_its_env(tmp_path):
     # Rank 2 with 80 action dimensions fits the budget; the defaults (rank 3) would not: load must not re-check them.
     env = QuadraticBandit(action_dim=80)

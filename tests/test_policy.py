@@ -57,6 +57,26 @@ def test_q_values_are_the_dot_product_of_coefficients_and_features(policy, obs):
         th.testing.assert_close(policy.q_values(obs, actions, critic=critic), expected)
 
 
+@pytest.mark.parametrize("start_in_training_mode", [True, False])
+def test_q_values_evaluate_in_eval_mode_without_gradients_and_restore_the_mode(start_in_training_mode, obs):
+    """
+    With batch renorm, Q of one state alone equals its Q within a batch (in training mode a batch of one would have
+    NaN variance), the running statistics stay as they were, no graph is built, and the caller's mode comes back.
+    """
+    th.manual_seed(0)
+    policy = make_policy(n_critics=2, net_arch=[32, 32], normalization="batch_renorm")
+    policy.set_training_mode(start_in_training_mode)
+    buffers = {name: buffer.clone() for name, buffer in policy.q_net.named_buffers()}
+    actions = th.rand(6, 3) * 2 - 1
+    batch = policy.q_values(obs, actions)
+    alone = th.stack([policy.q_values(obs[i : i + 1], actions[i : i + 1])[0] for i in range(6)])
+    assert th.isfinite(batch).all() and not batch.requires_grad
+    th.testing.assert_close(alone, batch, rtol=1e-5, atol=1e-5)
+    for name, buffer in policy.q_net.named_buffers():
+        th.testing.assert_close(buffer, buffers[name], msg=f"q_values changed the buffer {name}")
+    assert policy.q_net.training is start_in_training_mode and policy.training is start_in_training_mode
+
+
 def test_q_values_accepts_numpy_observations_and_actions(policy):
     q = policy.q_values(np.zeros((2, 11), dtype=np.float32), np.zeros((4, 3)))
     assert q.shape == (2, 4)

@@ -518,6 +518,10 @@ class QFunctionalPolicy(BasePolicy):
 
         (``[B, A]`` is ambiguous when ``K == B``; it is read as one action per state.)
 
+        Evaluated as ``predict`` evaluates them: in eval mode (batch renorm uses its running statistics, which stay
+        unchanged) and without gradients; the policy's train/eval mode is restored afterwards. For gradients through
+        Q, call the coefficient network and ``evaluate_*`` directly, as ``train`` does.
+
         :param obs: a batch of observations (tensors, or numpy arrays as given to ``predict``)
         :param actions: the actions to evaluate
         :param critic: which critic to use
@@ -534,9 +538,15 @@ class QFunctionalPolicy(BasePolicy):
             isinstance(obs, dict) and not all(isinstance(v, th.Tensor) for v in obs.values())
         ):
             obs, _ = self.obs_to_tensor(obs)  # type: ignore[arg-type]
-        coefficients = self.q_net.critic_forward(cast(PyTorchObs, obs), critic)  # [B, F]
+        was_training = self.q_net.training
+        self.set_training_mode(False)
+        try:
+            with th.no_grad():
+                coefficients = self.q_net.critic_forward(cast(PyTorchObs, obs), critic)  # [B, F]
+                features = self.basis(actions)
+        finally:
+            self.set_training_mode(was_training)
         batch_size = coefficients.shape[0]
-        features = self.basis(actions)
         if actions.ndim == 3:
             if actions.shape[0] != batch_size:
                 raise ValueError(

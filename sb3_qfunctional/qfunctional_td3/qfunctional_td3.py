@@ -73,10 +73,7 @@ class QFunctionalTD3(BaseQFunctional):
         n_bootstrap_samples = check_positive_int("n_bootstrap_samples", n_bootstrap_samples)
         if top_n is None:
             top_n = max(1, n_bootstrap_samples // 100)
-        top_n = check_positive_int("top_n", top_n)
-        if top_n > n_bootstrap_samples:
-            raise ValueError(f"top_n={top_n} cannot exceed n_bootstrap_samples={n_bootstrap_samples}")
-        self.top_n = top_n
+        self.top_n = top_n  # checked with the other settings, in __init__ and again on load()
         super().__init__(
             policy,
             env,
@@ -111,6 +108,16 @@ class QFunctionalTD3(BaseQFunctional):
             device=device,
             _init_setup_model=_init_setup_model,
         )
+
+    def _check_settings(self) -> None:
+        # On load(path, n_bootstrap_samples=k) too: the saved top_n must still fit the new k
+        super()._check_settings()
+        self.top_n = check_positive_int("top_n", self.top_n)
+        if self.top_n > self.n_bootstrap_samples:
+            raise ValueError(
+                f"top_n={self.top_n} cannot exceed n_bootstrap_samples={self.n_bootstrap_samples} (when loading with "
+                "fewer bootstrap samples, pass a top_n that fits them too)"
+            )
 
     def _hard_state_value(self, q_values: th.Tensor) -> th.Tensor:
         # After the min over the critics, Eq. 8: the mean of the top-n of k sampled values
