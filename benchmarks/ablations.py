@@ -66,6 +66,9 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "bs256": ("lr1e-3_ls5k with batches of 256 (RL Zoo's TD3 and SAC; the paper's 512 costs twice the update)",
               (*FAST, "batch_size:256")),
     "gradient": ("lr1e-3_ls5k, the action taken refined by gradient ascent", (*FAST, "action_optimizer:'gradient'")),
+    "normalize": ("lr1e-3_ls5k with observations normalised by SB3's VecNormalize (the zoo's `normalize`; rewards "
+                  "as they are)", (*FAST, 'normalize:"dict(norm_obs=True, norm_reward=False)"')),
+    "relu": ("lr1e-3_ls5k with ReLU in the coefficient networks", (*FAST, policy_kwargs(activation_fn="nn.ReLU"))),
 }  # fmt: skip
 
 

@@ -358,6 +358,8 @@ def test_every_ablation_variant_builds_a_model():
         overrides = parser.parse_args(["-params", *variant.params]).params if variant.params else {}
         if "policy_kwargs" in overrides:  # the zoo evaluates it later, with nn in scope
             overrides["policy_kwargs"] = eval(overrides["policy_kwargs"], {"nn": nn})
+        if "normalize" in overrides:  # the zoo's VecNormalize setting, not a model keyword
+            assert isinstance(eval(overrides.pop("normalize")), dict), variant.label
         # on top of the paper's settings, as the ablations run them (``hyperparams/paper``), not the class defaults
         model = QFunctionalTD3("QFPolicy", "Hopper-v5", **{**paper.hyperparams(), **overrides, "buffer_size": 100})
         assert model.learning_rate == overrides.get("learning_rate", 1e-4), variant.label
