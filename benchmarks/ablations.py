@@ -69,6 +69,9 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "normalize": ("lr1e-3_ls5k with observations normalised by SB3's VecNormalize (the zoo's `normalize`; rewards "
                   "as they are)", (*FAST, 'normalize:"dict(norm_obs=True, norm_reward=False)"')),
     "relu": ("lr1e-3_ls5k with ReLU in the coefficient networks", (*FAST, policy_kwargs(activation_fn="nn.ReLU"))),
+    "top100": ("lr1e-3_ls5k, the target the mean of the top 10 % (100 of 1000) samples, not 1 %",
+               (*FAST, "top_n:100")),
+    "rank2": ("lr1e-3_ls5k with a rank-2 basis (quadratic in the action)", (*FAST, policy_kwargs(rank="2"))),
 }  # fmt: skip
 
 

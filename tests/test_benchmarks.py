@@ -14,7 +14,7 @@ import torch as th
 import yaml
 from torch import nn
 
-from benchmarks import ablations, action_optimizers, policy_quality, sampling_sweep, speed, sweeps
+from benchmarks import ablations, action_optimizers, critic_diagnostics, policy_quality, sampling_sweep, speed, sweeps
 from sb3_qfunctional import QFunctional, QFunctionalTD3, paper, reporting
 from sb3_qfunctional.compare import (
     ARCHIVE_FOLDER_NAME,
@@ -553,3 +553,40 @@ def test_summaries_average_the_evaluations_every_run_has(tmp_path):
     np.savez(tmp_path / "seed1" / "evaluations.npz", timesteps=np.array([250]), results=np.array([[5.0]]))
     with pytest.raises(ValueError, match="no evaluation step in common"):
         summarise(runs, "Pendulum-v1", 300)
+
+
+def test_critic_diagnostics_discounted_returns():
+    returns = critic_diagnostics.discounted_returns(np.array([1.0, 2.0, 4.0]), gamma=0.5)
+    np.testing.assert_allclose(returns, [1 + 0.5 * 2 + 0.25 * 4, 2 + 0.5 * 4, 4])
+
+
+def test_critic_diagnostics_measures_a_saved_agent(tmp_path):
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", learning_starts=50, buffer_size=500, batch_size=16, seed=0)
+    model.learn(100)
+    model.save(tmp_path / "agent.zip")
+    report = critic_diagnostics.main(
+        ["--agent", str(tmp_path / "agent.zip"), "Pendulum-v1", "--episodes", "1", "--output", str(tmp_path / "d.md")]
+    )
+    assert report is not None
+    row = report.read_text().splitlines()[-1]
+    assert row.startswith("| Pendulum-v1 `") and "1 (0 terminated; 200-200 steps)" in row  # Pendulum only truncates
+    assert "no terminated episode" in row and "beyond 2" in row  # tanh layers: saturation measured
+
+    # The bias is Q minus the discounted return over a terminated episode's steps, with rewards clipped
+    loaded = QFunctionalTD3.load(tmp_path / "agent.zip", device="cpu")
+    played = critic_diagnostics.play(loaded, "Pendulum-v1", None, episodes=1)
+    obs, actions, rewards, _ = played[0]
+    measures = critic_diagnostics.diagnose(loaded, [(obs, actions, rewards, True)], clip_reward=1.0)
+    with th.no_grad():
+        q = th.stack(
+            [loaded.policy.q_values(obs, actions, critic=i) for i in range(loaded.policy.n_critics)]
+        ).min(dim=0).values.numpy()
+    expected = q - critic_diagnostics.discounted_returns(np.clip(rewards, -1, 1), loaded.gamma)
+    assert measures["bias"] == pytest.approx(expected.mean(), rel=1e-4)
+    assert measures["first"][0] == pytest.approx(q[0], rel=1e-5)
+    assert 0 < measures["chosen_norm"] and 0 < measures["candidate_norm"]
+
+
+def test_critic_diagnostics_rejects_no_episodes(tmp_path):
+    with pytest.raises(SystemExit):
+        critic_diagnostics.main(["--agent", "x.zip", "Pendulum-v1", "--episodes", "0"])

@@ -1,0 +1,195 @@
+"""
+Critic diagnostics of a trained QFunctionalTD3 (or QFunctional): does its Q match the returns its own policy gets,
+are the hidden layers of its coefficient networks saturated, and is its greedy action calmer than a random candidate?
+
+    python -m benchmarks.critic_diagnostics --agent logs/compare/Ant-v5_100000/qfunctional_td3_seed0 Ant-v5 \\
+        --episodes 3 --output benchmarks/results/critic_diagnostics_Ant-v5.md
+
+``--agent`` takes a saved model (``.zip``) or a compare-tool run folder (its final model, and its ``VecNormalize``
+statistics where the run normalised observations); give it once per agent. Each agent acts deterministically for
+``--episodes`` episodes, from ``reset(seed=0)``, ``reset(seed=1)``, ... Per agent:
+
+- **Q against the return.** Q is the minimum over the critics (what the targets bootstrap from) of the action the
+  agent took; the return is the discounted sum (the agent's own gamma) of the rewards from that step on, clipped to
+  ``--clip-reward`` as the shipped settings clip them. Episodes cut by the time limit lack the tail after the cut, so
+  the bias (Q minus return) is averaged over the steps of *terminated* episodes only; ``first step`` and ``last 5
+  steps`` are each episode's, averaged over the episodes.
+- **Saturation.** Over every visited state, the fraction of each hidden layer's pre-activations (the inputs of its
+  activation) that are beyond 2 in magnitude, for tanh (tanh'(2) = 0.07); for ReLU, the fraction of units that are
+  off on every visited state. Other activations: not measured.
+- **Calmness of the greedy action.** The mean Euclidean norm of the chosen candidate, against the mean of all the
+  deterministic candidates; and Q(s, 0) minus the best candidate's Q, averaged over the states.
+
+Writes a markdown table to ``--output`` (or prints it).
+"""
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from benchmarks.action_optimizers import load_agent
+from sb3_qfunctional.common.torch_layers import CPUTanh
+from sb3_qfunctional.reporting import command_line, machine_description, write_report
+
+#: |pre-activation| beyond which a tanh unit counts as saturated
+SATURATION = 2.0
+
+
+def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """``G_t = sum_k gamma^k r_{t+k}`` for every step ``t`` of one episode (nothing bootstrapped after its end)."""
+    returns = np.zeros(len(rewards))
+    running = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        running = float(rewards[t]) + gamma * running
+        returns[t] = running
+    return returns
+
+
+def observation_normalizer(path: str, env_id: str) -> Any:
+    """A run folder's ``VecNormalize`` (not updated), or ``None`` where the run did not normalise."""
+    if not Path(path).is_dir():
+        return None
+    found = sorted(Path(path).rglob("vecnormalize.pkl"))
+    if not found:
+        return None
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    normalizer = VecNormalize.load(str(found[-1]), DummyVecEnv([lambda: gym.make(env_id)]))
+    normalizer.training = False
+    return normalizer
+
+
+def play(model: Any, env_id: str, normalizer: Any, episodes: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, bool]]:
+    """Per episode: the observations the policy saw, its actions in [-1, 1], the rewards, and whether it terminated."""
+    env = gym.make(env_id)
+    played = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=episode)
+        seen, actions, rewards = [], [], []
+        terminated = truncated = False
+        while not (terminated or truncated):
+            policy_obs = obs if normalizer is None else normalizer.normalize_obs(obs)
+            action, _ = model.predict(policy_obs, deterministic=True)
+            seen.append(policy_obs)
+            actions.append(model.policy.scale_action(action))
+            obs, reward, terminated, truncated, _ = env.step(action)
+            rewards.append(reward)
+        played.append((np.asarray(seen, np.float32), np.asarray(actions, np.float32), np.asarray(rewards), terminated))
+    env.close()
+    return played
+
+
+def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, bool]], clip_reward: float) -> dict[str, Any]:
+    """The measures of the module docstring, from the episodes ``play`` returned."""
+    policy = model.policy
+    policy.set_training_mode(False)
+    network = policy.q_net.coefficient_net
+    inputs: dict[int, list[th.Tensor]] = {i: [] for i in range(len(network.activations))}
+    hooks = [
+        activation.register_forward_hook(lambda _m, args, _out, i=i: inputs[i].append(args[0].detach()))
+        for i, activation in enumerate(network.activations)
+    ]
+    first, last, bias = [], [], []
+    chosen_norm, candidate_norm, zero_gap = [], [], []
+    candidates, candidate_features = policy.deterministic_candidates, policy.deterministic_features
+    zero_features = policy.basis(th.zeros(1, policy.action_dim, device=policy.device))
+    try:
+        with th.no_grad():
+            for obs, actions, rewards, terminated in played:
+                coefficients = policy.q_net(th.as_tensor(obs, device=policy.device))  # [C, B, F]
+                features = policy.basis(th.as_tensor(actions, device=policy.device))  # [B, F]
+                q = (coefficients * features).sum(-1).min(dim=0).values.cpu().numpy()  # [B]
+                returns = discounted_returns(np.clip(rewards, -clip_reward, clip_reward), model.gamma)
+                first.append((q[0], returns[0]))
+                last.append((q[-5:].mean(), returns[-5:].mean()))
+                if terminated:
+                    bias.extend(q - returns)
+                q_all = th.einsum("cbf,kf->cbk", coefficients, candidate_features).min(dim=0).values  # [B, K]
+                q_zero = th.einsum("cbf,kf->cbk", coefficients, zero_features).min(dim=0).values[:, 0]
+                chosen_norm.append(candidates[q_all.argmax(dim=1)].norm(dim=1).mean().item())
+                candidate_norm.append(candidates.norm(dim=1).mean().item())
+                zero_gap.append((q_zero - q_all.max(dim=1).values).mean().item())
+    finally:
+        for hook in hooks:
+            hook.remove()
+    saturation = []
+    for i, activation in enumerate(network.activations):
+        pre = th.cat([x.reshape(-1, x.shape[-1]) for x in inputs[i]])  # [C * states, units]
+        if isinstance(activation, th.nn.Tanh | CPUTanh):
+            saturation.append(f"{(pre.abs() > SATURATION).float().mean().item():.0%} beyond {SATURATION:g}")
+        elif isinstance(activation, th.nn.ReLU):
+            saturation.append(f"{(pre <= 0).all(dim=0).float().mean().item():.0%} off everywhere")
+        else:
+            saturation.append("not measured")
+    lengths = [len(rewards) for _, _, rewards, _ in played]
+    return dict(
+        episodes=len(played),
+        terminated=sum(terminated for *_, terminated in played),
+        lengths=lengths,
+        mean_return=float(np.mean([rewards.sum() for _, _, rewards, _ in played])),
+        first=np.mean(first, axis=0),
+        last=np.mean(last, axis=0),
+        bias=float(np.mean(bias)) if bias else None,
+        saturation=saturation,
+        chosen_norm=float(np.mean(chosen_norm)),
+        candidate_norm=float(np.mean(candidate_norm)),
+        zero_gap=float(np.mean(zero_gap)),
+    )
+
+
+def table_row(label: str, measures: dict[str, Any]) -> str:
+    m = measures
+    bias = "no terminated episode" if m["bias"] is None else f"{m['bias']:+.1f}"
+    return (
+        f"| {label} | {m['episodes']} ({m['terminated']} terminated; {min(m['lengths'])}-{max(m['lengths'])} steps) "
+        f"| {m['mean_return']:.1f} | {m['first'][0]:.1f} / {m['first'][1]:.1f} | {m['last'][0]:.1f} / {m['last'][1]:.1f} "
+        f"| {bias} | {'; '.join(m['saturation'])} | {m['chosen_norm']:.2f} / {m['candidate_norm']:.2f} "
+        f"| {m['zero_gap']:+.1f} |"
+    )
+
+
+def main(argv: list[str] | None = None) -> Path | None:
+    """Diagnose every ``--agent``; returns the report's path (``None`` when printed)."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--agent", nargs=2, action="append", required=True, metavar=("PATH", "ENV_ID"))
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--clip-reward", type=float, default=20.0, help="as the shipped settings' ClipReward")
+    parser.add_argument("--output", type=Path, default=None)
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error("--episodes must be at least 1")
+    th.set_num_threads(1)
+    rows = []
+    for path, env_id in args.agent:
+        model = load_agent(path, env_id)
+        measures = diagnose(model, play(model, env_id, observation_normalizer(path, env_id), args.episodes), args.clip_reward)
+        rows.append(table_row(f"{env_id} `{path}`", measures))
+    lines = [
+        "# Critic diagnostics",
+        "",
+        f"Command: `{command_line('benchmarks.critic_diagnostics', argv)}`",
+        "",
+        f"Machine: {machine_description()}",
+        "",
+        "Q and returns: Q (minimum over the critics) of the action taken / the discounted return from that step "
+        "(rewards clipped to +-{:g}); bias: Q minus return, over the steps of terminated episodes. Saturation: per "
+        "hidden layer (see the module docstring). Norms: the chosen candidate's / all candidates' mean; "
+        "Q(s, 0) minus the best candidate's Q.".format(args.clip_reward),
+        "",
+        "| agent | episodes | mean return | Q / return, first step | Q / return, last 5 steps | bias | saturation "
+        "| norm, chosen / all | Q(s, 0) - max Q |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+    if args.output is None:
+        print("\n".join(lines))
+        return None
+    return write_report(args.output, lines)
+
+
+if __name__ == "__main__":
+    main()
