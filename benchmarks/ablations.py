@@ -72,6 +72,8 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "top100": ("lr1e-3_ls5k, the target the mean of the top 10 % (100 of 1000) samples, not 1 %",
                (*FAST, "top_n:100")),
     "rank2": ("lr1e-3_ls5k with a rank-2 basis (quadratic in the action)", (*FAST, policy_kwargs(rank="2"))),
+    "multiscale": ("lr1e-3_ls5k, each candidate a uniform one scaled by its own U(0, 1) factor (calm actions too)",
+                   (*FAST, policy_kwargs(sample_distribution="'multiscale'"))),
 }  # fmt: skip
 
 

@@ -1,6 +1,7 @@
 """
-A precomputed bank of uniformly random actions and their basis features (paper, "Sampling Q-functions
-Versus Q-functionals": one million precomputed representations).
+A precomputed bank of random actions and their basis features (paper, "Sampling Q-functions
+Versus Q-functionals": one million precomputed representations). The actions are i.i.d. from the policy's
+``sample_distribution`` (``common.action_sampling``: uniform on the box, the paper's, by default).
 
 Drawing ``k`` candidates is then a row gather from the bank instead of evaluating the basis. The bank is
 sized by a memory budget: Humanoid at rank 3 has 1140 features, so a million-action bank would take 4.6 GB.
@@ -13,6 +14,7 @@ from collections.abc import Callable
 import torch as th
 from torch import nn
 
+from sb3_qfunctional.common.action_sampling import draw_actions
 from sb3_qfunctional.common.bases import ActionBasis
 from sb3_qfunctional.common.validation import check_finite_number, check_positive_int
 
@@ -69,21 +71,23 @@ def resolve_bank_size(basis: ActionBasis, bank_size: int | None, bank_memory_mb:
 
 class ActionBank(nn.Module):
     """
-    Uniform random actions in ``[-1, 1]^d`` with their features, held as non-persistent buffers:
+    Random actions in ``[-1, 1]^d`` with their features, held as non-persistent buffers:
     they move with ``.to(device)`` and are left out of ``state_dict()``.
 
     :param basis: the action basis
     :param size: number of actions (see ``resolve_bank_size``)
+    :param sample_distribution: the actions' distribution (``common.action_sampling.SAMPLE_DISTRIBUTIONS``)
     """
 
     actions: th.Tensor
     features: th.Tensor
 
-    def __init__(self, basis: ActionBasis, size: int):
+    def __init__(self, basis: ActionBasis, size: int, sample_distribution: str = "uniform"):
         super().__init__()
         self.size = size
+        self.sample_distribution = sample_distribution
         device = basis.scale.device
-        actions = th.rand(size, basis.action_dim, device=device) * 2 - 1  # [size, d]
+        actions = draw_actions(sample_distribution, size, basis.action_dim, device)  # [size, d]
         features = th.empty(size, basis.n_features, device=device)  # [size, F]
         chunk = max(1, min(_BUILD_CHUNK, _BUILD_CHUNK_VALUES // basis.n_features))  # Humanoid: 14,716 actions
         with th.no_grad():
@@ -97,8 +101,8 @@ class ActionBank(nn.Module):
         Draw ``n_samples`` candidates: a contiguous block of the bank at a random offset (torch's global
         generator, seeded by SB3's ``set_random_seed``).
 
-        The bank's entries are i.i.d. uniform, so any block of ``n_samples`` entries is ``n_samples`` i.i.d.
-        uniform actions, and a block is a view: no copy. Gathering the same number of random rows from a
+        The bank's entries are i.i.d., so any block of ``n_samples`` entries is ``n_samples`` i.i.d.
+        draws, and a block is a view: no copy. Gathering the same number of random rows from a
         ~100 MB bank is bound by memory latency instead (measured on a 2-core CPU: 0.13 ms for 1000 rows of a
         1M-action Hopper bank, against 0.007 ms for a block), a noticeable share of an acting step.
         When more samples are asked for than the bank holds, rows are drawn with replacement.
@@ -115,7 +119,7 @@ class ActionBank(nn.Module):
     def restrict(self, feasible: Callable[[th.Tensor], th.Tensor]) -> float:
         """
         Keep only the feasible actions of a state-independent constraint (``common.action_constraints``), so that every
-        later draw is feasible. The kept actions are still i.i.d. uniform, on the feasible set.
+        later draw is feasible. The kept actions are still i.i.d., from the distribution restricted to the feasible set.
 
         :param feasible: actions ``[n, d]`` -> bool ``[n]`` (called on chunks of the bank)
         :return: the fraction of the bank that was feasible
@@ -128,4 +132,4 @@ class ActionBank(nn.Module):
         return self.size / size
 
     def extra_repr(self) -> str:
-        return f"size={self.size}"
+        return f"size={self.size}, sample_distribution={self.sample_distribution!r}"

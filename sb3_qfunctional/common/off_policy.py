@@ -293,6 +293,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         for key, owner in ALGORITHM_POLICY_KWARGS.items():
             if key in policy_kwargs:
                 raise ValueError(f"{key} is set by the algorithm ({owner}), not in policy_kwargs")
+        self._check_sample_distribution(policy_kwargs)
         if env is not None:
             env = maybe_make_env(env, verbose)
             action_space = check_action_space(env.action_space)
@@ -339,6 +340,16 @@ class BaseQFunctional(OffPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
+    def _check_sample_distribution(self, policy_kwargs: dict[str, Any]) -> None:
+        """The soft variant's estimates assume uniform candidates (``common.action_sampling``)."""
+        sample_distribution = policy_kwargs.get("sample_distribution", "uniform")
+        if sample_distribution != "uniform" and self.ent_coef is not None:
+            raise ValueError(
+                f"sample_distribution={sample_distribution!r} with ent_coef={self.ent_coef!r}: the soft value and the "
+                "Boltzmann policy's entropy are estimated over uniform samples; use sample_distribution='uniform' "
+                "with ent_coef, or ent_coef=None"
+            )
+
     def _check_settings(self) -> None:
         """
         Check the algorithm's own settings, and how they combine, with clear errors: in ``__init__`` before SB3 builds
@@ -356,6 +367,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
                 f"action_optimizer={self.action_optimizer!r} refines a maximum, but with ent_coef={self.ent_coef!r} the "
                 "policy is a Boltzmann draw and the target a soft value: use one or the other"
             )
+        self._check_sample_distribution(getattr(self, "policy_kwargs", None) or {})
         if optimizer is not None and optimizer.refine_targets and optimizer.n_candidates_needed > self.n_bootstrap_samples:
             raise ValueError(
                 f"{optimizer} refines the best {optimizer.n_candidates_needed} bootstrap samples, more than "

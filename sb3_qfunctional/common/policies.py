@@ -27,6 +27,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_qfunctional.common.action_bank import DEFAULT_BANK_MEMORY_MB, ActionBank, resolve_bank_size
+from sb3_qfunctional.common.action_sampling import check_sample_distribution, draw_actions
 from sb3_qfunctional.common.action_constraints import ConstraintMask, MaskedTable, mask_rows
 from sb3_qfunctional.common.action_optimizers import ActionOptimizer, make_action_optimizer
 from sb3_qfunctional.common.bases import ActionBasis, evaluate_paired, evaluate_per_state, evaluate_shared, make_basis
@@ -79,6 +80,7 @@ def check_policy_kwargs(action_space: spaces.Box, policy_kwargs: dict[str, Any],
     check_positive_int("n_critics", policy_kwargs.get("n_critics", 1))
     check_network(policy_kwargs.get("net_arch"), policy_kwargs.get("activation_fn", nn.Tanh))
     check_normalization(policy_kwargs.get("normalization"), policy_kwargs.get("normalization_kwargs"))
+    check_sample_distribution(policy_kwargs.get("sample_distribution", "uniform"))
 
 
 def bank_size_for(
@@ -256,6 +258,10 @@ class QFunctionalPolicy(BasePolicy):
     :param n_action_samples: candidates evaluated to pick an action. ``predict(deterministic=True)`` uses a
         fixed set of this many candidates saved with the policy; otherwise a fresh draw (``sample_candidates``).
         Change it with ``set_n_action_samples``.
+    :param sample_distribution: the candidates' distribution, for acting and for the targets: ``"uniform"``
+        (default, the paper's) on ``[-1, 1]^d``, or ``"multiscale"``, each uniform candidate scaled by its own
+        factor from ``U(0, 1)``, so that some are small in every coordinate (``common.action_sampling``). The
+        random warm-up stays uniform. The soft algorithms (``ent_coef``) take ``"uniform"`` only.
     :param temperature: Boltzmann temperature of ``predict(deterministic=False)`` (Eq. 7): with ``tau > 0`` one
         candidate is drawn with probability ``softmax(Q / tau)``; 0 picks the best candidate. It is a buffer of the
         policy (saved with it); the soft algorithms keep it equal to their entropy coefficient.
@@ -308,6 +314,7 @@ class QFunctionalPolicy(BasePolicy):
         normalization_kwargs: dict[str, Any] | None = None,
         n_critics: int = 1,
         n_action_samples: int = 1000,
+        sample_distribution: str = "uniform",
         temperature: float = 0.0,
         bank_size: int | None = None,
         bank_memory_mb: float = DEFAULT_BANK_MEMORY_MB,
@@ -349,12 +356,13 @@ class QFunctionalPolicy(BasePolicy):
         self.action_optimizer = make_action_optimizer(action_optimizer, action_optimizer_kwargs)
         self.n_critics = check_positive_int("n_critics", n_critics)
         self.n_action_samples = self._check_n_action_samples(n_action_samples)
+        self.sample_distribution = check_sample_distribution(sample_distribution)
         self.bank_size = bank_size
         self.bank_memory_mb = bank_memory_mb
         self.share_features_extractor = share_features_extractor
         size = bank_size_for(self.basis, use_action_bank, bank_size, bank_memory_mb, self.n_action_samples)
         self.use_action_bank = size is not None
-        self.bank = None if size is None else ActionBank(self.basis, size)
+        self.bank = None if size is None else ActionBank(self.basis, size, self.sample_distribution)
         self._setup_action_constraint(action_constraint)
 
         # The fixed candidates of predict(deterministic=True) are saved with the policy; their features are
@@ -370,8 +378,7 @@ class QFunctionalPolicy(BasePolicy):
         self._build(lr_schedule)
 
     def _draw_candidates(self, n_samples: int, generator: th.Generator | None = None) -> th.Tensor:
-        device = self.basis.scale.device
-        return th.rand(n_samples, self.action_dim, device=device, generator=generator) * 2 - 1
+        return draw_actions(self.sample_distribution, n_samples, self.action_dim, self.basis.scale.device, generator)
 
     def _setup_action_constraint(self, action_constraint: ActionConstraint | None) -> None:
         """
@@ -561,7 +568,7 @@ class QFunctionalPolicy(BasePolicy):
 
     def sample_candidates(self, n_samples: int) -> tuple[th.Tensor, th.Tensor]:
         """
-        Draw a shared candidate set of uniform actions: from the precomputed bank, or, with
+        Draw a shared candidate set from ``sample_distribution``: from the precomputed bank, or, with
         ``use_action_bank=False``, freshly drawn and passed through the basis.
 
         :return: actions ``[n_samples, d]`` in ``[-1, 1]`` and their features ``[n_samples, F]``
@@ -719,6 +726,7 @@ class QFunctionalPolicy(BasePolicy):
                 normalization_kwargs=self.normalization_kwargs,
                 n_critics=self.n_critics,
                 n_action_samples=self.n_action_samples,
+                sample_distribution=self.sample_distribution,
                 temperature=float(self.temperature),
                 bank_size=self.bank_size,
                 bank_memory_mb=self.bank_memory_mb,

@@ -1,0 +1,52 @@
+"""
+The distribution of the sampled candidates (the actions a policy evaluates to act and to bootstrap).
+
+- ``"uniform"`` (the paper's): i.i.d. uniform on ``[-1, 1]^d``.
+- ``"multiscale"``: a uniform action scaled by its own factor, drawn uniformly from ``[0, 1]``: ``a = s u``, with
+  ``u ~ U([-1, 1]^d)`` and ``s ~ U(0, 1)``. Candidates then come at every magnitude.
+
+Why the second: in ``d`` dimensions, a uniform candidate lies within ``r`` of zero in every coordinate with
+probability ``r^d``, so none of 1000 uniform candidates is calm in every joint once ``d`` is large (``0.3^8``, about
+7e-5, at ``d = 8``: Ant); the smallest one's largest coordinate is about ``1000^(-1/d)``, 0.42 at ``d = 8`` and 0.67
+at ``d = 17``. An actor can output a small action; the best of the uniform candidates cannot. Under ``"multiscale"``,
+a share ``r`` of the candidates is within ``r`` of zero in every coordinate, whatever ``d``, and half of them still
+have a scale above 0.5.
+
+Selection is unchanged (the best candidate, the mean of the top ``n``), so the hard algorithms need no correction.
+The soft value of Eq. 7 (``log mean exp``) and the entropy of the Boltzmann policy are estimates over *uniform*
+samples, so the soft variant (``ent_coef``) takes ``"uniform"`` only.
+"""
+
+import torch as th
+
+#: the valid names, the default first
+SAMPLE_DISTRIBUTIONS = ("uniform", "multiscale")
+
+
+def check_sample_distribution(sample_distribution: object) -> str:
+    """The name, checked: a clear ``ValueError`` listing the valid ones otherwise."""
+    if not isinstance(sample_distribution, str) or sample_distribution not in SAMPLE_DISTRIBUTIONS:
+        raise ValueError(
+            f"sample_distribution must be one of {', '.join(repr(name) for name in SAMPLE_DISTRIBUTIONS)}, "
+            f"got {sample_distribution!r}"
+        )
+    return sample_distribution
+
+
+def draw_actions(
+    sample_distribution: str, n_samples: int, action_dim: int, device: th.device, generator: th.Generator | None = None
+) -> th.Tensor:
+    """
+    ``n_samples`` i.i.d. candidates in ``[-1, 1]^action_dim`` from the named distribution.
+
+    :param sample_distribution: one of ``SAMPLE_DISTRIBUTIONS``
+    :param n_samples: how many
+    :param action_dim: the action dimension
+    :param device: where
+    :param generator: torch's generator to draw from (default: the global one)
+    :return: ``[n_samples, action_dim]``
+    """
+    actions = th.rand(n_samples, action_dim, device=device, generator=generator) * 2 - 1
+    if check_sample_distribution(sample_distribution) == "multiscale":
+        actions *= th.rand(n_samples, 1, device=device, generator=generator)
+    return actions
