@@ -1,0 +1,96 @@
+"""The candidates' distribution: uniform (the paper's) or multiscale, in the bank, the fixed candidates and fresh draws."""
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.utils import ConstantSchedule
+
+from sb3_qfunctional import QFunctional, QFunctionalPolicy, QFunctionalTD3
+from sb3_qfunctional.common.action_sampling import SAMPLE_DISTRIBUTIONS, check_sample_distribution, draw_actions
+
+OBS_SPACE = spaces.Box(-5, 5, shape=(4,), dtype=np.float32)
+ACTION_SPACE = spaces.Box(-2, 2, shape=(3,), dtype=np.float32)
+
+
+def calm_fraction(actions: th.Tensor, radius: float) -> float:
+    """The share of the actions within ``radius`` of zero in every coordinate."""
+    return (actions.abs().max(dim=1).values < radius).float().mean().item()
+
+
+def expected_calm_fraction(sample_distribution: str, radius: float, action_dim: int) -> float:
+    """``P(max_i |a_i| < r)``: ``r^d`` for uniform; ``r + (r - r^d) / (d - 1)`` for ``a = s u``, ``s ~ U(0, 1)``."""
+    if sample_distribution == "uniform":
+        return radius**action_dim
+    return radius + (radius - radius**action_dim) / (action_dim - 1)
+
+
+@pytest.mark.parametrize("sample_distribution", SAMPLE_DISTRIBUTIONS)
+@pytest.mark.parametrize("action_dim", [3, 8])
+def test_draws_are_in_the_box_with_the_distribution_s_share_of_calm_actions(sample_distribution, action_dim):
+    generator = th.Generator().manual_seed(0)
+    actions = draw_actions(sample_distribution, 200_000, action_dim, th.device("cpu"), generator)
+    assert actions.shape == (200_000, action_dim)
+    assert actions.min() >= -1 and actions.max() <= 1
+    assert abs(actions.mean().item()) < 0.01
+    for radius in (0.3, 0.5):
+        expected = expected_calm_fraction(sample_distribution, radius, action_dim)
+        assert calm_fraction(actions, radius) == pytest.approx(expected, abs=0.005)
+    again = draw_actions(sample_distribution, 200_000, action_dim, th.device("cpu"), th.Generator().manual_seed(0))
+    assert th.equal(actions, again)
+
+
+def test_unknown_distributions_are_a_clear_error():
+    assert check_sample_distribution("multiscale") == "multiscale"
+    for bad in ("gaussian", None, 1):
+        with pytest.raises(ValueError, match="sample_distribution must be one of 'uniform', 'multiscale'"):
+            check_sample_distribution(bad)
+    with pytest.raises(ValueError, match="sample_distribution must be one of"):
+        QFunctionalPolicy(OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), sample_distribution="gaussian")
+    with pytest.raises(ValueError, match="sample_distribution must be one of"):
+        QFunctionalTD3("QFPolicy", "Pendulum-v1", policy_kwargs=dict(sample_distribution="normal"))
+
+
+@pytest.mark.parametrize("use_action_bank", [True, False])
+def test_the_policy_draws_every_candidate_from_its_distribution(use_action_bank):
+    th.manual_seed(0)
+    kwargs = dict(bank_size=20_000) if use_action_bank else dict(use_action_bank=False)
+    policy = QFunctionalPolicy(
+        OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), sample_distribution="multiscale", n_action_samples=5000, **kwargs
+    )
+    expected = expected_calm_fraction("multiscale", 0.3, 3)  # 0.4365, against 0.027 for uniform candidates
+    drawn, features = policy.sample_candidates(5000)
+    th.testing.assert_close(features, policy.basis(drawn))
+    for actions in (drawn, policy.deterministic_candidates, *([policy.bank.actions] if use_action_bank else [])):
+        assert calm_fraction(actions, 0.3) == pytest.approx(expected, abs=0.03)
+    assert policy._get_constructor_parameters()["sample_distribution"] == "multiscale"
+    uniform = QFunctionalPolicy(OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), n_action_samples=5000, **kwargs)
+    assert uniform.sample_distribution == "uniform"
+    assert calm_fraction(uniform.deterministic_candidates, 0.3) < 0.05
+
+
+@pytest.mark.parametrize("algo", [QFunctional, QFunctionalTD3])
+def test_multiscale_trains_and_round_trips(algo, tmp_path):
+    model = algo(
+        "QFPolicy", "Pendulum-v1", policy_kwargs=dict(sample_distribution="multiscale"), learning_starts=20,
+        batch_size=16, buffer_size=200, seed=0,
+    )  # fmt: skip
+    model.learn(60)
+    model.save(tmp_path / "model.zip")
+    loaded = algo.load(tmp_path / "model.zip", env=model.get_env())
+    assert loaded.policy.sample_distribution == "multiscale"
+    assert loaded.policy.bank is not None and loaded.policy.bank.sample_distribution == "multiscale"
+    th.testing.assert_close(loaded.policy.deterministic_candidates, model.policy.deterministic_candidates)
+    obs = np.zeros(3, dtype=np.float32)
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    loaded.learn(10, reset_num_timesteps=False)
+
+
+def test_the_soft_variant_takes_uniform_samples_only(tmp_path):
+    with pytest.raises(ValueError, match="estimated over uniform samples"):
+        QFunctional("QFPolicy", "Pendulum-v1", ent_coef=0.1, policy_kwargs=dict(sample_distribution="multiscale"))
+    QFunctional("QFPolicy", "Pendulum-v1", ent_coef=0.1, policy_kwargs=dict(sample_distribution="uniform"))
+    model = QFunctional("QFPolicy", "Pendulum-v1", policy_kwargs=dict(sample_distribution="multiscale"), buffer_size=100)
+    model.save(tmp_path / "model.zip")
+    with pytest.raises(ValueError, match="estimated over uniform samples"):
+        QFunctional.load(tmp_path / "model.zip", ent_coef=0.1)
