@@ -176,9 +176,9 @@ def main(argv: list[str] | None = None) -> Path | None:
         f"Machine: {machine_description()}",
         "",
         "Q and returns: Q (minimum over the critics) of the action taken / the discounted return from that step "
-        "(rewards clipped to +-{:g}); bias: Q minus return, over the steps of terminated episodes. Saturation: per "
-        "hidden layer (see the module docstring). Norms: the chosen candidate's / all candidates' mean; "
-        "Q(s, 0) minus the best candidate's Q.".format(args.clip_reward),
+        f"(rewards clipped to +-{args.clip_reward:g}); bias: Q minus return, over the steps of terminated episodes. "
+        "Saturation: per hidden layer (see the module docstring). Norms: the chosen candidate's / all candidates' "
+        "mean; Q(s, 0) minus the best candidate's Q.",
         "",
         "| agent | episodes | mean return | Q / return, first step | Q / return, last 5 steps | bias | saturation "
         "| norm, chosen / all | Q(s, 0) - max Q |",

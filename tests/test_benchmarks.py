@@ -578,9 +578,11 @@ def test_critic_diagnostics_measures_a_saved_agent(tmp_path):
     obs, actions, rewards, _ = played[0]
     measures = critic_diagnostics.diagnose(loaded, [(obs, actions, rewards, True)], clip_reward=1.0)
     with th.no_grad():
-        q = th.stack(
-            [loaded.policy.q_values(obs, actions, critic=i) for i in range(loaded.policy.n_critics)]
-        ).min(dim=0).values.numpy()
+        q = (
+            th.stack([loaded.policy.q_values(obs, actions, critic=i) for i in range(loaded.policy.n_critics)])
+            .min(dim=0)
+            .values.numpy()
+        )
     expected = q - critic_diagnostics.discounted_returns(np.clip(rewards, -1, 1), loaded.gamma)
     assert measures["bias"] == pytest.approx(expected.mean(), rel=1e-4)
     assert measures["first"][0] == pytest.approx(q[0], rel=1e-5)
