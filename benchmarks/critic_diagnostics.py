@@ -1,24 +1,27 @@
 """
-Critic diagnostics of a trained QFunctionalTD3 (or QFunctional): does its Q match the returns its own policy gets,
+Critic diagnostics of a trained QFunctionalTD3: does its Q match the returns its own policy gets,
 are the hidden layers of its coefficient networks saturated, and is its greedy action calmer than a random candidate?
 
     python -m benchmarks.critic_diagnostics --agent logs/compare/Ant-v5_100000/qfunctional_td3_seed0 Ant-v5 \\
         --episodes 3 --output benchmarks/results/critic_diagnostics_Ant-v5.md
 
 ``--agent`` takes a saved model (``.zip``) or a compare-tool run folder (its final model, and its ``VecNormalize``
-statistics where the run normalised observations); give it once per agent. Each agent acts deterministically for
-``--episodes`` episodes, from ``reset(seed=0)``, ``reset(seed=1)``, ... Per agent:
+statistics where the run normalised observations); give it once per agent. A ``.zip`` trained on normalised
+observations, or a run that normalised rewards, is refused (its Q would be compared with returns in other units).
+Each agent acts deterministically for ``--episodes`` episodes in ``gym.make(env_id)`` (no ``env_kwargs``), from
+``reset(seed=0)``, ``reset(seed=1)``, ... Per agent:
 
 - **Q against the return.** Q is the minimum over the critics (what the targets bootstrap from) of the action the
   agent took; the return is the discounted sum (the agent's own gamma) of the rewards from that step on, clipped to
   ``--clip-reward`` as the shipped settings clip them. Episodes cut by the time limit lack the tail after the cut, so
-  the bias (Q minus return) is averaged over the steps of *terminated* episodes only; ``first step`` and ``last 5
-  steps`` are each episode's, averaged over the episodes.
+  the bias (Q minus return) and ``last 5 steps`` are averaged over *terminated* episodes only; ``first step`` is
+  each episode's, averaged over all of them.
 - **Saturation.** Over every visited state, the fraction of each hidden layer's pre-activations (the inputs of its
-  activation) that are beyond 2 in magnitude, for tanh (tanh'(2) = 0.07); for ReLU, the fraction of units that are
-  off on every visited state. Other activations: not measured.
-- **Calmness of the greedy action.** The mean Euclidean norm of the chosen candidate, against the mean of all the
-  deterministic candidates; and Q(s, 0) minus the best candidate's Q, averaged over the states.
+  activation) that are beyond 2 in magnitude, for tanh (tanh'(2) = 0.07); for ReLU, the fraction of units (of each
+  critic) that are off on every visited state. Other activations: not measured.
+- **Calmness of the greedy action.** The mean Euclidean norm (in ``[-1, 1]`` units) of the actions taken, against
+  the mean of the deterministic candidates'; and Q(s, 0) minus the best candidate's Q (both the minimum over the
+  critics), averaged over the states.
 
 Writes a markdown table to ``--output`` (or prints it).
 """
@@ -49,16 +52,26 @@ def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
     return returns
 
 
-def observation_normalizer(path: str, env_id: str) -> Any:
-    """A run folder's ``VecNormalize`` (not updated), or ``None`` where the run did not normalise."""
-    if not Path(path).is_dir():
-        return None
-    found = sorted(Path(path).rglob("vecnormalize.pkl"))
-    if not found:
+def observation_normalizer(model: Any, path: str, env_id: str) -> Any:
+    """
+    A run folder's ``VecNormalize`` (not updated; the one beside its final model), or ``None`` where the run did not
+    normalise. ``SystemExit`` for a ``.zip`` trained on normalised observations, and for normalised rewards.
+    """
+    found = None
+    if Path(path).is_dir():
+        from sb3_qfunctional.compare import Run, Variant
+
+        candidate = Run(Variant("agent", "qfunctional_td3"), 0, Path(path)).model_path(env_id).with_suffix("")
+        found = candidate / "vecnormalize.pkl" if (candidate / "vecnormalize.pkl").is_file() else None
+    if found is None:
+        if getattr(model, "observations_normalized", False):
+            raise SystemExit(f"--agent {path}: trained on normalised observations; give its compare-tool run folder")
         return None
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    normalizer = VecNormalize.load(str(found[-1]), DummyVecEnv([lambda: gym.make(env_id)]))
+    normalizer = VecNormalize.load(str(found), DummyVecEnv([lambda: gym.make(env_id)]))
+    if normalizer.norm_reward:
+        raise SystemExit(f"--agent {path}: trained on normalised rewards, which these returns are not")
     normalizer.training = False
     return normalizer
 
@@ -105,12 +118,12 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
                 q = (coefficients * features).sum(-1).min(dim=0).values.cpu().numpy()  # [B]
                 returns = discounted_returns(np.clip(rewards, -clip_reward, clip_reward), model.gamma)
                 first.append((q[0], returns[0]))
-                last.append((q[-5:].mean(), returns[-5:].mean()))
                 if terminated:
+                    last.append((q[-5:].mean(), returns[-5:].mean()))
                     bias.extend(q - returns)
                 q_all = th.einsum("cbf,kf->cbk", coefficients, candidate_features).min(dim=0).values  # [B, K]
                 q_zero = th.einsum("cbf,kf->cbk", coefficients, zero_features).min(dim=0).values[:, 0]
-                chosen_norm.append(candidates[q_all.argmax(dim=1)].norm(dim=1).mean().item())
+                chosen_norm.append(float(np.linalg.norm(actions, axis=1).mean()))
                 candidate_norm.append(candidates.norm(dim=1).mean().item())
                 zero_gap.append((q_zero - q_all.max(dim=1).values).mean().item())
     finally:
@@ -118,11 +131,11 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
             hook.remove()
     saturation = []
     for i, activation in enumerate(network.activations):
-        pre = th.cat([x.reshape(-1, x.shape[-1]) for x in inputs[i]])  # [C * states, units]
+        pre = th.cat(inputs[i], dim=1)  # [C, states, units]
         if isinstance(activation, th.nn.Tanh | CPUTanh):
             saturation.append(f"{(pre.abs() > SATURATION).float().mean().item():.0%} beyond {SATURATION:g}")
         elif isinstance(activation, th.nn.ReLU):
-            saturation.append(f"{(pre <= 0).all(dim=0).float().mean().item():.0%} off everywhere")
+            saturation.append(f"{(pre <= 0).all(dim=1).float().mean().item():.0%} off everywhere")
         else:
             saturation.append("not measured")
     lengths = [len(rewards) for _, _, rewards, _ in played]
@@ -132,7 +145,7 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
         lengths=lengths,
         mean_return=float(np.mean([rewards.sum() for _, _, rewards, _ in played])),
         first=np.mean(first, axis=0),
-        last=np.mean(last, axis=0),
+        last=np.mean(last, axis=0) if last else None,
         bias=float(np.mean(bias)) if bias else None,
         saturation=saturation,
         chosen_norm=float(np.mean(chosen_norm)),
@@ -144,9 +157,10 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
 def table_row(label: str, measures: dict[str, Any]) -> str:
     m = measures
     bias = "no terminated episode" if m["bias"] is None else f"{m['bias']:+.1f}"
+    last = "-" if m["last"] is None else f"{m['last'][0]:.1f} / {m['last'][1]:.1f}"
     return (
         f"| {label} | {m['episodes']} ({m['terminated']} terminated; {min(m['lengths'])}-{max(m['lengths'])} steps) "
-        f"| {m['mean_return']:.1f} | {m['first'][0]:.1f} / {m['first'][1]:.1f} | {m['last'][0]:.1f} / {m['last'][1]:.1f} "
+        f"| {m['mean_return']:.1f} | {m['first'][0]:.1f} / {m['first'][1]:.1f} | {last} "
         f"| {bias} | {'; '.join(m['saturation'])} | {m['chosen_norm']:.2f} / {m['candidate_norm']:.2f} "
         f"| {m['zero_gap']:+.1f} |"
     )
@@ -166,7 +180,8 @@ def main(argv: list[str] | None = None) -> Path | None:
     rows = []
     for path, env_id in args.agent:
         model = load_agent(path, env_id)
-        measures = diagnose(model, play(model, env_id, observation_normalizer(path, env_id), args.episodes), args.clip_reward)
+        normalizer = observation_normalizer(model, path, env_id)
+        measures = diagnose(model, play(model, env_id, normalizer, args.episodes), args.clip_reward)
         rows.append(table_row(f"{env_id} `{path}`", measures))
     lines = [
         "# Critic diagnostics",
@@ -176,12 +191,13 @@ def main(argv: list[str] | None = None) -> Path | None:
         f"Machine: {machine_description()}",
         "",
         "Q and returns: Q (minimum over the critics) of the action taken / the discounted return from that step "
-        f"(rewards clipped to +-{args.clip_reward:g}); bias: Q minus return, over the steps of terminated episodes. "
-        "Saturation: per hidden layer (see the module docstring). Norms: the chosen candidate's / all candidates' "
-        "mean; Q(s, 0) minus the best candidate's Q.",
+        f"(rewards clipped to +-{args.clip_reward:g}); last 5 steps and bias (Q minus return, over the steps): over "
+        "terminated episodes only. "
+        "Saturation: per hidden layer (see the module docstring). Norms: the actions taken / the deterministic "
+        "candidates, mean; Q(s, 0) minus the best candidate's Q.",
         "",
         "| agent | episodes | mean return | Q / return, first step | Q / return, last 5 steps | bias | saturation "
-        "| norm, chosen / all | Q(s, 0) - max Q |",
+        "| norm, taken / candidates | Q(s, 0) - max Q |",
         "|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]

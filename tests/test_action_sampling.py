@@ -94,3 +94,28 @@ def test_the_soft_variant_takes_uniform_samples_only(tmp_path):
     model.save(tmp_path / "model.zip")
     with pytest.raises(ValueError, match="estimated over uniform samples"):
         QFunctional.load(tmp_path / "model.zip", ent_coef=0.1)
+
+
+def test_candidates_saved_under_another_distribution_are_redrawn_and_old_state_dicts_load():
+    th.manual_seed(0)
+    uniform = QFunctionalPolicy(OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), n_action_samples=5000, bank_size=20_000)
+    multiscale = QFunctionalPolicy(
+        OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), n_action_samples=5000, bank_size=20_000,
+        sample_distribution="multiscale",
+    )  # fmt: skip
+    state = uniform.state_dict()
+    assert int(state["deterministic_candidates_distribution"]) == 0
+    multiscale.load_state_dict(state)  # as load(..., custom_objects=...) with another distribution would
+    assert not th.equal(multiscale.deterministic_candidates, uniform.deterministic_candidates)
+    assert calm_fraction(multiscale.deterministic_candidates, 0.3) > 0.3  # drawn from multiscale, not the saved ones
+    th.testing.assert_close(multiscale.deterministic_features, multiscale.basis(multiscale.deterministic_candidates))
+    assert int(multiscale.deterministic_candidates_distribution) == 1
+
+    same = QFunctionalPolicy(OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), n_action_samples=5000, bank_size=20_000)
+    same.load_state_dict(state)
+    assert th.equal(same.deterministic_candidates, uniform.deterministic_candidates)  # kept
+
+    del state["deterministic_candidates_distribution"]  # as saved before sample_distribution existed: uniform
+    older = QFunctionalPolicy(OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), n_action_samples=5000, bank_size=20_000)
+    older.load_state_dict(state)
+    assert th.equal(older.deterministic_candidates, uniform.deterministic_candidates)

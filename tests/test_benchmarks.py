@@ -576,6 +576,8 @@ def test_critic_diagnostics_measures_a_saved_agent(tmp_path):
     loaded = QFunctionalTD3.load(tmp_path / "agent.zip", device="cpu")
     played = critic_diagnostics.play(loaded, "Pendulum-v1", None, episodes=1)
     obs, actions, rewards, _ = played[0]
+    assert np.abs(actions).max() <= 1  # in the policy's [-1, 1] units, which the env's [-2, 2] is not
+    np.testing.assert_allclose(loaded.policy.unscale_action(actions), [loaded.predict(o, deterministic=True)[0] for o in obs])
     measures = critic_diagnostics.diagnose(loaded, [(obs, actions, rewards, True)], clip_reward=1.0)
     with th.no_grad():
         q = (
@@ -586,7 +588,28 @@ def test_critic_diagnostics_measures_a_saved_agent(tmp_path):
     expected = q - critic_diagnostics.discounted_returns(np.clip(rewards, -1, 1), loaded.gamma)
     assert measures["bias"] == pytest.approx(expected.mean(), rel=1e-4)
     assert measures["first"][0] == pytest.approx(q[0], rel=1e-5)
-    assert 0 < measures["chosen_norm"] and 0 < measures["candidate_norm"]
+    np.testing.assert_allclose(measures["chosen_norm"], np.linalg.norm(actions, axis=1).mean(), rtol=1e-5)
+    expected_norm = loaded.policy.deterministic_candidates.norm(dim=1).mean().item()
+    np.testing.assert_allclose(measures["candidate_norm"], expected_norm, rtol=1e-5)
+
+
+def test_critic_diagnostics_counts_dead_relu_units_per_critic_and_refuses_other_units(tmp_path):
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    model = QFunctionalTD3("QFPolicy", "Pendulum-v1", policy_kwargs=dict(activation_fn=nn.ReLU), buffer_size=100)
+    with th.no_grad():  # critic 0's first-layer units are all off; critic 1's are as initialised
+        model.policy.q_net.coefficient_net.layers[0].bias[0].fill_(-1e6)
+    played = critic_diagnostics.play(model, "Pendulum-v1", None, episodes=1)
+    saturation = critic_diagnostics.diagnose(model, played, clip_reward=20.0)["saturation"]
+    dead = float(saturation[0].split("%")[0])
+    assert saturation[0].endswith("off everywhere") and 50 <= dead < 75  # critic 0's half, and few of critic 1's
+
+    normalized = QFunctionalTD3("QFPolicy", VecNormalize(make_vec_env("Pendulum-v1")), learning_starts=10, buffer_size=100)
+    normalized.learn(20)
+    normalized.save(tmp_path / "normalized.zip")
+    with pytest.raises(SystemExit, match="trained on normalised observations"):
+        critic_diagnostics.main(["--agent", str(tmp_path / "normalized.zip"), "Pendulum-v1"])
 
 
 def test_critic_diagnostics_rejects_no_episodes(tmp_path):

@@ -1,5 +1,5 @@
 """
-Action optimizers: refine the best of the uniformly sampled candidates of each state.
+Action optimizers: refine the best of the sampled candidates of each state.
 
 Uniform sampling thins out with the action dimension (1000 samples are about 10 per dimension at d = 3, 3.2 at
 d = 6 and 1.5 at d = 17), so the best sample can be far from the maximiser of Q(s, .). The shared-sample GEMM stays

@@ -9,8 +9,9 @@ Why the second: in ``d`` dimensions, a uniform candidate lies within ``r`` of ze
 probability ``r^d``, so none of 1000 uniform candidates is calm in every joint once ``d`` is large (``0.3^8``, about
 7e-5, at ``d = 8``: Ant); the smallest one's largest coordinate is about ``1000^(-1/d)``, 0.42 at ``d = 8`` and 0.67
 at ``d = 17``. An actor can output a small action; the best of the uniform candidates cannot. Under ``"multiscale"``,
-a share ``r`` of the candidates is within ``r`` of zero in every coordinate, whatever ``d``, and half of them still
-have a scale above 0.5.
+a share ``r + (r - r^d) / (d - 1)`` (at least ``r``, whatever ``d``) of the candidates is within ``r`` of zero in every
+coordinate, and half of them still have a scale above 0.5. The cost is at the edges: at ``d = 8``, about 3 % of
+multiscale candidates have a coordinate beyond 0.9, against 57 % of uniform ones.
 
 Selection is unchanged (the best candidate, the mean of the top ``n``), so the hard algorithms need no correction.
 The soft value of Eq. 7 (``log mean exp``) and the entropy of the Boltzmann policy are estimates over *uniform*

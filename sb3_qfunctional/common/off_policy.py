@@ -34,6 +34,7 @@ from sb3_qfunctional.common.action_constraints import (
     resolve_action_constraint,
 )
 from sb3_qfunctional.common.action_optimizers import make_action_optimizer
+from sb3_qfunctional.common.action_sampling import check_sample_distribution
 from sb3_qfunctional.common.finite_checks import UpdateChecks, check_env_values
 from sb3_qfunctional.common.policies import (
     CnnPolicy,
@@ -191,7 +192,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         coefficients come from the online networks, in the same forward pass as the current states (so that batch
         renormalisation, ``policy_kwargs=dict(normalization="batch_renorm")``, normalises both with the same batch
         statistics), and are not differentiated.
-    :param action_optimizer: ``None`` (default): act with the best of the ``n_action_samples`` uniform samples.
+    :param action_optimizer: ``None`` (default): act with the best of the ``n_action_samples`` samples.
         ``"cem"`` or ``"gradient"``: refine the best few samples of each state (see ``common.action_optimizers``);
         the shared-sample GEMM stays the first stage. Not available with ``ent_coef``, whose policy is a Boltzmann
         draw rather than a maximum.
@@ -342,7 +343,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
 
     def _check_sample_distribution(self, policy_kwargs: dict[str, Any]) -> None:
         """The soft variant's estimates assume uniform candidates (``common.action_sampling``)."""
-        sample_distribution = policy_kwargs.get("sample_distribution", "uniform")
+        sample_distribution = check_sample_distribution(policy_kwargs.get("sample_distribution", "uniform"))
         if sample_distribution != "uniform" and self.ent_coef is not None:
             raise ValueError(
                 f"sample_distribution={sample_distribution!r} with ent_coef={self.ent_coef!r}: the soft value and the "

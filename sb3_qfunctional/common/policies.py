@@ -27,7 +27,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_qfunctional.common.action_bank import DEFAULT_BANK_MEMORY_MB, ActionBank, resolve_bank_size
-from sb3_qfunctional.common.action_sampling import check_sample_distribution, draw_actions
+from sb3_qfunctional.common.action_sampling import SAMPLE_DISTRIBUTIONS, check_sample_distribution, draw_actions
 from sb3_qfunctional.common.action_constraints import ConstraintMask, MaskedTable, mask_rows
 from sb3_qfunctional.common.action_optimizers import ActionOptimizer, make_action_optimizer
 from sb3_qfunctional.common.bases import ActionBasis, evaluate_paired, evaluate_per_state, evaluate_shared, make_basis
@@ -269,7 +269,7 @@ class QFunctionalPolicy(BasePolicy):
         up to one million (the authors' size)
     :param bank_memory_mb: memory budget of the bank in MiB (a larger explicit ``bank_size`` is an error)
     :param use_action_bank: draw candidates from the precomputed bank (default, as in the paper's experiments);
-        ``False`` draws fresh uniform actions and computes their features on every draw (the paper's appendix
+        ``False`` draws fresh actions and computes their features on every draw (the paper's appendix
         "Precomputing Basis Representations" compares the two), and allocates no bank (``bank_memory_mb`` is then
         unused, and a ``bank_size`` is an error)
     :param share_features_extractor: whether the critics share one features extractor
@@ -297,6 +297,7 @@ class QFunctionalPolicy(BasePolicy):
     action_optimizer: ActionOptimizer | None
     deterministic_candidates: th.Tensor
     deterministic_candidates_restricted: th.Tensor
+    deterministic_candidates_distribution: th.Tensor
     deterministic_features: th.Tensor
     temperature: th.Tensor
 
@@ -371,6 +372,8 @@ class QFunctionalPolicy(BasePolicy):
         # Whether they were drawn from a bank restricted by a state-independent constraint (saved: a model loaded
         # without that constraint redraws them from the whole box)
         self.register_buffer("deterministic_candidates_restricted", th.tensor(self._restricted_bank))
+        # Which sample_distribution they were drawn from (saved: a model loaded with another one redraws them)
+        self.register_buffer("deterministic_candidates_distribution", self._distribution_index())
         self.register_buffer("deterministic_features", self.basis(self.deterministic_candidates), persistent=False)
         self.register_load_state_dict_pre_hook(QFunctionalPolicy._before_load_state_dict)
         self.register_load_state_dict_post_hook(QFunctionalPolicy._after_load_state_dict)
@@ -409,7 +412,7 @@ class QFunctionalPolicy(BasePolicy):
             self.masks_candidates = False
         if self.feasible_fraction == 0:
             raise ValueError(
-                f"The action constraint admits none of {size} uniform actions: its feasible set is empty, or too small "
+                f"The action constraint admits none of {size} random actions: its feasible set is empty, or too small "
                 "to sample (check the constraint's units: it receives actions in the env's own units, within the "
                 f"bounds {self.action_space.low} to {self.action_space.high})"
             )
@@ -434,11 +437,16 @@ class QFunctionalPolicy(BasePolicy):
             return self.bank.sample(n_samples)[0].clone()
         return self._draw_candidates(n_samples)
 
+    def _distribution_index(self) -> th.Tensor:
+        """``sample_distribution`` as a saved buffer: its index in ``SAMPLE_DISTRIBUTIONS``."""
+        return th.tensor(SAMPLE_DISTRIBUTIONS.index(self.sample_distribution), device=self.basis.scale.device)
+
     def _redraw_deterministic_candidates(self) -> None:
         """Draw a new fixed candidate set of ``n_action_samples`` (and its features), from the bank as it is now."""
         self.deterministic_candidates = self._draw_deterministic_candidates(self.n_action_samples)
         device = self.deterministic_candidates.device
         self.deterministic_candidates_restricted = th.tensor(self._restricted_bank, device=device)
+        self.deterministic_candidates_distribution = self._distribution_index().to(device)
         self._refresh_deterministic_features()
 
     @staticmethod
@@ -452,6 +460,9 @@ class QFunctionalPolicy(BasePolicy):
         if saved is not None and prefix + "deterministic_candidates_restricted" not in state_dict:
             # Saved before the flag existed: taken as unrestricted, which keeps those candidates as they were
             state_dict[prefix + "deterministic_candidates_restricted"] = th.tensor(False)
+        if saved is not None and prefix + "deterministic_candidates_distribution" not in state_dict:
+            # Saved before sample_distribution existed: those candidates are uniform
+            state_dict[prefix + "deterministic_candidates_distribution"] = th.tensor(0)
 
     @staticmethod
     def _after_load_state_dict(module: nn.Module, _incompatible_keys: Any) -> None:
@@ -464,6 +475,10 @@ class QFunctionalPolicy(BasePolicy):
             # Saved under a state-independent constraint, loaded without it (load(path, action_constraint=None)):
             # the saved candidates cover the old feasible set only, so they are redrawn from the whole box.
             stale = bool(module.deterministic_candidates_restricted)
+        # Drawn from another distribution (a model loaded with another sample_distribution): redrawn from this one
+        stale = stale or int(module.deterministic_candidates_distribution) != SAMPLE_DISTRIBUTIONS.index(
+            module.sample_distribution
+        )
         if stale:
             module._redraw_deterministic_candidates()  # (with their features)
         else:
