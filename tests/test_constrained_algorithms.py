@@ -60,6 +60,7 @@ ALGORITHMS = {
     "td3_gradient_refined": (QFunctionalTD3, dict(exploration_noise=0.5, action_optimizer="gradient")),
     "td3_cem_refined": (QFunctionalTD3, dict(exploration_noise=0.5, action_optimizer="cem")),
     "hard_greedy_noise": (QFunctional, dict(exploration_noise=0.5)),
+    "td3_double_q": (QFunctionalTD3, dict(exploration_noise=0.5, double_q=True)),  # chooses among feasible only
     "soft_boltzmann": (QFunctional, dict(ent_coef=0.1)),
 }
 

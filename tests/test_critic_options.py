@@ -118,8 +118,8 @@ def test_without_a_target_network_current_and_next_states_share_one_batch_renorm
     model.policy.set_training_mode(True)
     obs, next_obs = th.rand(8, 3), th.rand(8, 3) + 3  # different distributions: the joint statistics differ
     state = {key: value.clone() for key, value in model.q_net.state_dict().items()}
-    coefficients, next_coefficients = model._coefficients(obs, next_obs)
-    assert coefficients.requires_grad and not next_coefficients.requires_grad
+    coefficients, next_coefficients, selection = model._coefficients(obs, next_obs)
+    assert coefficients.requires_grad and not next_coefficients.requires_grad and selection is None
     model.q_net.load_state_dict(state)
     joint = model.q_net(th.cat([obs, next_obs]))
     th.testing.assert_close(coefficients, joint[:, :8])
@@ -253,3 +253,62 @@ def test_load_refuses_the_other_target_network_setting_with_a_clear_error(saved,
         QFunctionalTD3.load(tmp_path / "model", target_network="no")
     with open(tmp_path / "model.zip", "rb") as file:  # the same value is fine, from a file object too
         assert QFunctionalTD3.load(file, target_network=saved).target_network is saved
+
+
+def test_selected_mean_chooses_by_one_estimate_and_values_by_the_other():
+    from sb3_qfunctional.common.selection import selected_mean
+
+    selection = th.tensor([[0.0, 5.0, 1.0, 4.0], [3.0, -th.inf, 2.0, -th.inf]])
+    values = th.tensor([[10.0, 1.0, 20.0, 3.0], [7.0, 100.0, 9.0, 100.0]])
+    th.testing.assert_close(selected_mean(selection, values, 1), th.tensor([1.0, 7.0]))
+    th.testing.assert_close(selected_mean(selection, values, 2), th.tensor([2.0, 8.0]))
+    # Fewer feasible candidates than top_n: the feasible ones only (never an infeasible one's value)
+    th.testing.assert_close(selected_mean(selection, values, 3)[1], th.tensor(8.0))
+
+
+@pytest.mark.parametrize("algorithm", ALGOS)
+def test_double_q_chooses_with_the_online_networks_and_values_with_the_target_ones(algorithm):
+    from sb3_qfunctional.common.selection import combine_critics_min
+
+    model = algorithm("QFPolicy", QuadraticBandit(), seed=0, double_q=True, policy_kwargs=fast_policy(), **FAST)
+    model.learn(120)  # the online networks move away from the target ones
+    obs, next_obs = th.rand(8, 3), th.rand(8, 3)
+    coefficients, next_coefficients, selection = model._coefficients(obs, next_obs)
+    assert coefficients.requires_grad and not next_coefficients.requires_grad and not selection.requires_grad
+    with th.no_grad():
+        th.testing.assert_close(next_coefficients, model.q_net_target(next_obs))
+        th.testing.assert_close(selection, model.q_net(next_obs))
+    candidates = model.policy.sample_candidates(model.n_bootstrap_samples)
+    value = model._next_state_values(next_coefficients, None, candidates=candidates, selection_coefficients=selection)
+    chooser = model.policy.evaluate_shared(selection.mean(dim=0), candidates[1])  # [B, K]
+    target = combine_critics_min(model.policy.evaluate_shared(next_coefficients, candidates[1]))  # [B, K]
+    n = model._n_selected()
+    expected = target.gather(1, chooser.topk(n, dim=1).indices).mean(dim=1)
+    th.testing.assert_close(value, expected)
+    plain = model._next_state_values(next_coefficients, None, candidates=candidates)
+    assert (plain >= value - 1e-5).all() and not th.allclose(plain, value)  # the target's own max is the larger
+
+
+def test_double_q_is_checked_saved_and_loaded(tmp_path):
+    with pytest.raises(ValueError, match="needs target_network=True"):
+        QFunctionalTD3("QFPolicy", QuadraticBandit(), double_q=True, target_network=False)
+    with pytest.raises(ValueError, match="the target is a soft value"):
+        QFunctional("QFPolicy", QuadraticBandit(), double_q=True, ent_coef=0.1)
+    with pytest.raises(ValueError, match="refine_targets=True"):
+        QFunctionalTD3(
+            "QFPolicy", QuadraticBandit(), double_q=True, action_optimizer="gradient",
+            action_optimizer_kwargs=dict(refine_targets=True),
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="double_q must be True or False"):
+        QFunctionalTD3("QFPolicy", QuadraticBandit(), double_q="yes")
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(), seed=0, double_q=True, policy_kwargs=fast_policy(), **FAST)
+    model.learn(60)
+    model.save(tmp_path / "model.zip")
+    assert QFunctionalTD3.load(tmp_path / "model.zip").double_q is True
+    plain = QFunctionalTD3("QFPolicy", QuadraticBandit(), seed=0, policy_kwargs=fast_policy(), **FAST)
+    plain.save(tmp_path / "plain.zip")
+    switched = QFunctionalTD3.load(tmp_path / "plain.zip", env=QuadraticBandit(), double_q=True)
+    assert switched.double_q is True
+    switched.learn(60)
+    with pytest.raises(ValueError, match="the target is a soft value"):  # the saved double_q, checked on load
+        QFunctionalTD3.load(tmp_path / "model.zip", ent_coef=0.1)

@@ -45,7 +45,7 @@ from sb3_qfunctional.common.policies import (
     check_policy_kwargs,
 )
 from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int
-from sb3_qfunctional.common.selection import boltzmann_entropy, combine_critics_min, soft_value
+from sb3_qfunctional.common.selection import boltzmann_entropy, combine_critics_min, selected_mean, soft_value
 
 SelfBaseQFunctional = TypeVar("SelfBaseQFunctional", bound="BaseQFunctional")
 
@@ -192,6 +192,13 @@ class BaseQFunctional(OffPolicyAlgorithm):
         coefficients come from the online networks, in the same forward pass as the current states (so that batch
         renormalisation, ``policy_kwargs=dict(normalization="batch_renorm")``, normalises both with the same batch
         statistics), and are not differentiated.
+    :param double_q: ``False`` (default, the paper's): each next state's value is the max (or top-n mean) of the target
+        networks' sampled Q. ``True``, as in double Q-learning: the online networks choose the candidates (the max or
+        top-n of their mean Q) and the target networks value them (the minimum over the critics at those candidates),
+        so that the noise that picks an action is not the noise that values it. The online networks see the current
+        and next states in one forward pass (batch renorm normalises both with the same statistics), not
+        differentiated at the next states. Needs ``target_network=True``; not with ``ent_coef`` (the soft value
+        chooses nothing) nor with ``refine_targets``.
     :param action_optimizer: ``None`` (default): act with the best of the ``n_action_samples`` samples.
         ``"cem"`` or ``"gradient"``: refine the best few samples of each state (see ``common.action_optimizers``);
         the shared-sample GEMM stays the first stage. Not available with ``ent_coef``, whose policy is a Boltzmann
@@ -262,6 +269,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ent_coef: float | str | None = None,
         target_entropy: float | str = "auto",
         target_network: bool = True,
+        double_q: bool = False,
         action_optimizer: str | None = None,
         action_optimizer_kwargs: dict[str, Any] | None = None,
         action_constraint: Any = AUTO,
@@ -286,6 +294,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.target_network = target_network
+        self.double_q = double_q
         self.compile_update = compile_update
         self.action_optimizer = action_optimizer
         self.action_optimizer_kwargs = action_optimizer_kwargs
@@ -361,6 +370,14 @@ class BaseQFunctional(OffPolicyAlgorithm):
         parse_ent_coef(self.ent_coef)
         check_target_entropy(self.target_entropy)
         self.target_network = check_bool("target_network", self.target_network)
+        self.double_q = check_bool("double_q", self.double_q)
+        if self.double_q and not self.target_network:
+            raise ValueError(
+                "double_q=True chooses with the online networks and values with the target ones: it needs "
+                "target_network=True"
+            )
+        if self.double_q and self.ent_coef is not None:
+            raise ValueError(f"double_q=True chooses actions, but with ent_coef={self.ent_coef!r} the target is a soft value")
         self.compile_update = check_bool("compile_update", self.compile_update)
         optimizer = make_action_optimizer(self.action_optimizer, self.action_optimizer_kwargs)
         if optimizer is not None and self.ent_coef is not None:
@@ -369,6 +386,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
                 "policy is a Boltzmann draw and the target a soft value: use one or the other"
             )
         self._check_sample_distribution(getattr(self, "policy_kwargs", None) or {})
+        if optimizer is not None and optimizer.refine_targets and self.double_q:
+            raise ValueError("double_q=True with refine_targets=True: the refined maximiser is the target networks' own")
         if optimizer is not None and optimizer.refine_targets and optimizer.n_candidates_needed > self.n_bootstrap_samples:
             raise ValueError(
                 f"{optimizer} refines the best {optimizer.n_candidates_needed} bootstrap samples, more than "
@@ -581,6 +600,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
         """
         raise NotImplementedError
 
+    def _n_selected(self) -> int:
+        """How many candidates the hard state value takes (1 for the max, ``top_n`` for the top-n mean), for ``double_q``."""
+        raise NotImplementedError
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         optimizers = [self.policy.optimizer]
@@ -681,11 +704,13 @@ class BaseQFunctional(OffPolicyAlgorithm):
             recompile at every update.
         """
         feasible_counts: list[th.Tensor] = []
-        coefficients, next_coefficients = self._coefficients(replay_data.observations, replay_data.next_observations)
+        coefficients, next_coefficients, selection = self._coefficients(
+            replay_data.observations, replay_data.next_observations
+        )
         with th.no_grad():
             terminal = replay_data.dones.squeeze(1) > 0
             next_values = self._next_state_values(
-                next_coefficients, temperature, next_observations, feasible_counts, terminal, candidates
+                next_coefficients, temperature, next_observations, feasible_counts, terminal, candidates, selection
             )  # [B]
             next_values = next_values.unsqueeze(1)  # [B, 1]
             target_q_values = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values  # [B, 1]
@@ -708,23 +733,30 @@ class BaseQFunctional(OffPolicyAlgorithm):
                 "(see torch._inductor.config.cpp.cxx); set compile_update=False to train without it."
             ) from error
 
-    def _coefficients(self, observations: PyTorchObs, next_observations: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
+    def _coefficients(
+        self, observations: PyTorchObs, next_observations: PyTorchObs
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
         """
-        The coefficients at the batch's states (differentiable) and at its next states (not).
+        The coefficients at the batch's states (differentiable) and at its next states (not), and, with ``double_q``,
+        the online networks' coefficients at the next states, which choose the candidates (not differentiated).
 
         With a target network, the next states go through it. Without one (CrossQ), both batches go through the
         online network in one forward pass, so that batch renormalisation normalises them with the same statistics;
-        the next-state half is detached.
+        the next-state half is detached. ``double_q`` passes both batches through the online network in the same way.
 
-        :return: ``[n_critics, B, F]`` each
+        :return: ``[n_critics, B, F]`` each, and ``None`` for the third without ``double_q``
         """
-        if self.q_net_target is not None:
+        if self.q_net_target is None or self.double_q:
+            joint = self.q_net(concatenate_observations(observations, next_observations))  # [n_critics, 2B, F]
+            coefficients, online_next_coefficients = joint.chunk(2, dim=1)
+            if self.q_net_target is None:
+                return coefficients, online_next_coefficients.detach(), None
             with th.no_grad():
                 next_coefficients = self.q_net_target(next_observations)
-            return self.q_net(observations), next_coefficients
-        joint = self.q_net(concatenate_observations(observations, next_observations))  # [n_critics, 2B, F]
-        coefficients, next_coefficients = joint.chunk(2, dim=1)
-        return coefficients, next_coefficients.detach()
+            return coefficients, next_coefficients, online_next_coefficients.detach()
+        with th.no_grad():
+            next_coefficients = self.q_net_target(next_observations)
+        return self.q_net(observations), next_coefficients, None
 
     def _next_state_values(
         self,
@@ -734,11 +766,13 @@ class BaseQFunctional(OffPolicyAlgorithm):
         feasible_counts: list[th.Tensor] | None = None,
         terminal: th.Tensor | None = None,
         candidates: tuple[th.Tensor, th.Tensor] | None = None,
+        selection_coefficients: th.Tensor | None = None,
     ) -> th.Tensor:
         """
         The bootstrapped value of each next state from ``n_bootstrap_samples`` shared candidates, and, when the action
         optimizer refines targets, the refined maximiser of each state as one more candidate. Under an action
-        constraint, from the feasible candidates only.
+        constraint, from the feasible candidates only. With ``selection_coefficients`` (``double_q``), the candidates
+        are chosen by their Q (the critics' mean) and valued by ``next_coefficients``.
 
         :param next_coefficients: ``[n_critics, B, F]``
         :param next_observations: the next states in the env's units, for a state-dependent constraint
@@ -747,6 +781,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         :param terminal: ``[B]`` bool, the terminal next states: their value is not used, and a constraint that admits
             no action there is no error
         :param candidates: the shared candidates and their features (``None``: ``n_bootstrap_samples`` drawn here)
+        :param selection_coefficients: ``[n_critics, B, F]``, the online networks' at the next states (``double_q``)
         :return: ``[B]``
         """
         # One candidate set shared by the whole batch: target Q is one GEMM [n_critics, B, F] @ [F, K].
@@ -774,6 +809,12 @@ class BaseQFunctional(OffPolicyAlgorithm):
                 refined_q_values = refined_q_values.masked_fill(~feasible, -th.inf)
                 n_feasible = None if n_feasible is None else n_feasible + feasible
             next_q_values = th.cat([next_q_values, refined_q_values.unsqueeze(-1)], dim=-1)  # [n_critics, B, K' + 1]
+        if selection_coefficients is not None:
+            # Masked draws may have replaced candidates: their features are computed again then
+            features = self.policy.basis(actions) if self.policy.masks_candidates else candidate_features
+            selection_q_values = self.policy.evaluate_shared(selection_coefficients.mean(dim=0), features)  # [B, K']
+            selection_q_values = selection_q_values.masked_fill(next_q_values[0] == -th.inf, -th.inf)
+            return selected_mean(selection_q_values, combine_critics_min(next_q_values), self._n_selected())
         return self._state_value(next_q_values, temperature, n_feasible)
 
     def _policy_entropy(

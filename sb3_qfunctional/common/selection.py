@@ -73,6 +73,22 @@ def top_n_mean(q_values: th.Tensor, top_n: int) -> th.Tensor:
     return _finite_mean(candidates.reshape(batch_size, top_n * top_n).topk(top_n, dim=1, sorted=False).values)
 
 
+def selected_mean(selection_q_values: th.Tensor, q_values: th.Tensor, top_n: int) -> th.Tensor:
+    """
+    Double Q-learning's state value: the mean of ``q_values`` at the ``top_n`` actions with the largest
+    ``selection_q_values`` (chosen by one estimate, valued by another). ``-inf`` marks an infeasible action in both; a
+    state with fewer than ``top_n`` feasible actions averages the ones it has.
+
+    :param selection_q_values: ``[batch, n_samples]``, the values that choose (the online networks')
+    :param q_values: ``[batch, n_samples]``, the values that are averaged (the target networks')
+    :param top_n: how many actions to choose
+    :return: ``[batch]``
+    """
+    top = selection_q_values.topk(top_n, dim=1, sorted=False)
+    chosen = q_values.gather(1, top.indices)  # [batch, top_n]
+    return _finite_mean(chosen.where(top.values > -th.inf, -th.inf))
+
+
 def _finite_mean(values: th.Tensor) -> th.Tensor:
     """The mean of each row's values above ``-inf`` (``[batch, n]`` -> ``[batch]``; each row has at least one)."""
     finite = values > -th.inf

@@ -23,3 +23,6 @@ class QFunctional(BaseQFunctional):
     def _hard_state_value(self, q_values: th.Tensor) -> th.Tensor:
         # Eq. 6: V(s') = max_i Q(s', a_i) over the sampled a_i
         return max_value(q_values)
+
+    def _n_selected(self) -> int:
+        return 1

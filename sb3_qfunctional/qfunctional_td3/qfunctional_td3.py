@@ -54,6 +54,7 @@ class QFunctionalTD3(BaseQFunctional):
         ent_coef: float | str | None = None,
         target_entropy: float | str = "auto",
         target_network: bool = True,
+        double_q: bool = False,
         action_optimizer: str | None = None,
         action_optimizer_kwargs: dict[str, Any] | None = None,
         action_constraint: Any = AUTO,
@@ -92,6 +93,7 @@ class QFunctionalTD3(BaseQFunctional):
             ent_coef=ent_coef,
             target_entropy=target_entropy,
             target_network=target_network,
+            double_q=double_q,
             action_optimizer=action_optimizer,
             action_optimizer_kwargs=action_optimizer_kwargs,
             action_constraint=action_constraint,
@@ -122,3 +124,6 @@ class QFunctionalTD3(BaseQFunctional):
     def _hard_state_value(self, q_values: th.Tensor) -> th.Tensor:
         # After the min over the critics, Eq. 8: the mean of the top-n of k sampled values
         return top_n_mean(q_values, self.top_n)
+
+    def _n_selected(self) -> int:
+        return self.top_n
