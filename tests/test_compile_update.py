@@ -35,6 +35,7 @@ SETTINGS = {
     "soft, learned temperature": (QFunctionalTD3, dict(ent_coef="auto")),
     "CrossQ critic": (QFunctionalTD3, dict(target_network=False, policy_kwargs=dict(POLICY, normalization="batch_renorm"))),
     "n-step returns": (QFunctionalTD3, dict(n_steps=3)),
+    "double Q-learning targets": (QFunctionalTD3, dict(double_q=True)),
     "state-dependent constraint": (QFunctional, dict(action_constraint=torque_limit)),
 }
 
