@@ -20,8 +20,9 @@ Each agent acts deterministically for ``--episodes`` episodes in ``gym.make(env_
   activation) that are beyond 2 in magnitude, for tanh (tanh'(2) = 0.07); for ReLU, the fraction of units (of each
   critic) that are off on every visited state. Other activations: not measured.
 - **Calmness of the greedy action.** The mean Euclidean norm (in ``[-1, 1]`` units) of the actions taken, against
-  the mean of the deterministic candidates'; and Q(s, 0) minus the best candidate's Q (both the minimum over the
-  critics), averaged over the states.
+  the mean of the deterministic candidates'; the share of each with a coordinate beyond 0.9 in magnitude (at the
+  edge of the box, where a polynomial's extrapolation errors are largest); and Q(s, 0) minus the best candidate's Q
+  (both the minimum over the critics), averaged over the states.
 
 Writes a markdown table to ``--output`` (or prints it).
 """
@@ -40,6 +41,8 @@ from sb3_qfunctional.reporting import command_line, machine_description, write_r
 
 #: |pre-activation| beyond which a tanh unit counts as saturated
 SATURATION = 2.0
+#: |coordinate| beyond which an action counts as at the edge of the box
+EDGE = 0.9
 
 
 def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
@@ -107,7 +110,7 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
         for i, activation in enumerate(network.activations)
     ]
     first, last, bias = [], [], []
-    chosen_norm, candidate_norm, zero_gap = [], [], []
+    chosen_norm, candidate_norm, zero_gap, chosen_edge = [], [], [], []
     candidates, candidate_features = policy.deterministic_candidates, policy.deterministic_features
     zero_features = policy.basis(th.zeros(1, policy.action_dim, device=policy.device))
     try:
@@ -125,6 +128,7 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
                 q_zero = th.einsum("cbf,kf->cbk", coefficients, zero_features).min(dim=0).values[:, 0]
                 chosen_norm.append(float(np.linalg.norm(actions, axis=1).mean()))
                 candidate_norm.append(candidates.norm(dim=1).mean().item())
+                chosen_edge.append(float((np.abs(actions).max(axis=1) > EDGE).mean()))
                 zero_gap.append((q_zero - q_all.max(dim=1).values).mean().item())
     finally:
         for hook in hooks:
@@ -150,6 +154,8 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
         saturation=saturation,
         chosen_norm=float(np.mean(chosen_norm)),
         candidate_norm=float(np.mean(candidate_norm)),
+        chosen_edge=float(np.mean(chosen_edge)),
+        candidate_edge=(candidates.abs().amax(dim=1) > EDGE).float().mean().item(),
         zero_gap=float(np.mean(zero_gap)),
     )
 
@@ -162,6 +168,7 @@ def table_row(label: str, measures: dict[str, Any]) -> str:
         f"| {label} | {m['episodes']} ({m['terminated']} terminated; {min(m['lengths'])}-{max(m['lengths'])} steps) "
         f"| {m['mean_return']:.1f} | {m['first'][0]:.1f} / {m['first'][1]:.1f} | {last} "
         f"| {bias} | {'; '.join(m['saturation'])} | {m['chosen_norm']:.2f} / {m['candidate_norm']:.2f} "
+        f"| {m['chosen_edge']:.0%} / {m['candidate_edge']:.0%} "
         f"| {m['zero_gap']:+.1f} |"
     )
 
@@ -194,11 +201,12 @@ def main(argv: list[str] | None = None) -> Path | None:
         f"(rewards clipped to +-{args.clip_reward:g}); last 5 steps and bias (Q minus return, over the steps): over "
         "terminated episodes only. "
         "Saturation: per hidden layer (see the module docstring). Norms: the actions taken / the deterministic "
-        "candidates, mean; Q(s, 0) minus the best candidate's Q.",
+        "candidates, mean; at the edge: the share with a coordinate beyond 0.9 in magnitude; Q(s, 0) minus the best "
+        "candidate's Q.",
         "",
         "| agent | episodes | mean return | Q / return, first step | Q / return, last 5 steps | bias | saturation "
-        "| norm, taken / candidates | Q(s, 0) - max Q |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| norm, taken / candidates | at the edge, taken / candidates | Q(s, 0) - max Q |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
     if args.output is None:

@@ -591,6 +591,10 @@ def test_critic_diagnostics_measures_a_saved_agent(tmp_path):
     np.testing.assert_allclose(measures["chosen_norm"], np.linalg.norm(actions, axis=1).mean(), rtol=1e-5)
     expected_norm = loaded.policy.deterministic_candidates.norm(dim=1).mean().item()
     np.testing.assert_allclose(measures["candidate_norm"], expected_norm, rtol=1e-5)
+    expected_edge = (np.abs(actions).max(axis=1) > 0.9).mean()
+    np.testing.assert_allclose(measures["chosen_edge"], expected_edge, rtol=1e-5)  # Pendulum: d = 1
+    candidates = loaded.policy.deterministic_candidates
+    np.testing.assert_allclose(measures["candidate_edge"], (candidates.abs() > 0.9).float().mean().item(), rtol=1e-5)
 
 
 def test_critic_diagnostics_counts_dead_relu_units_per_critic_and_refuses_other_units(tmp_path):
