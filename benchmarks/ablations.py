@@ -74,6 +74,8 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "rank2": ("lr1e-3_ls5k with a rank-2 basis (quadratic in the action)", (*FAST, policy_kwargs(rank="2"))),
     "multiscale": ("lr1e-3_ls5k, each candidate a uniform one scaled by its own U(0, 1) factor (calm actions too)",
                    (*FAST, policy_kwargs(sample_distribution="'multiscale'"))),
+    "multiscale_warmup": ("multiscale, and the random warm-up drawn from it too (calm warm-up data)",
+                          (*FAST, policy_kwargs(sample_distribution="'multiscale'"), "warmup_distribution:'multiscale'")),
     "double_q": ("lr1e-3_ls5k, the target's candidates chosen by the online networks, valued by the target ones",
                  (*FAST, "double_q:True")),
 }  # fmt: skip

@@ -119,3 +119,32 @@ def test_candidates_saved_under_another_distribution_are_redrawn_and_old_state_d
     older = QFunctionalPolicy(OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), n_action_samples=5000, bank_size=20_000)
     older.load_state_dict(state)
     assert th.equal(older.deterministic_candidates, uniform.deterministic_candidates)
+
+
+@pytest.mark.parametrize("warmup_distribution", SAMPLE_DISTRIBUTIONS)
+def test_the_random_warm_up_draws_from_warmup_distribution(warmup_distribution):
+    # Ant's 8 joints: uniform warm-up actions are almost never calm in every joint, multiscale ones often are
+    model = QFunctionalTD3(
+        "QFPolicy", "Ant-v5", warmup_distribution=warmup_distribution, learning_starts=5000, buffer_size=5000,
+        exploration_noise=0.0, seed=0, policy_kwargs=dict(net_arch=[16], bank_size=2000),
+    )  # fmt: skip
+    model.learn(4000)  # all of it warm-up
+    actions = th.as_tensor(model.replay_buffer.actions[:4000, 0])
+    assert actions.abs().max() <= 1
+    expected = expected_calm_fraction(warmup_distribution, 0.3, 8)
+    assert calm_fraction(actions, 0.3) == pytest.approx(expected, abs=0.03)
+    assert model.policy.sample_distribution == "uniform"  # the candidates' own distribution is a separate setting
+
+
+def test_warmup_distribution_is_checked_and_saved(tmp_path):
+    with pytest.raises(ValueError, match="warmup_distribution must be one of 'uniform', 'multiscale'"):
+        QFunctionalTD3("QFPolicy", "Pendulum-v1", warmup_distribution="calm")
+    with pytest.raises(ValueError, match="with an action_constraint"):
+        QFunctional("QFPolicy", "Pendulum-v1", warmup_distribution="multiscale", action_constraint=lambda a, o: a[:, 0] < 0)
+    model = QFunctional("QFPolicy", "Pendulum-v1", warmup_distribution="multiscale", buffer_size=100)
+    model.save(tmp_path / "model.zip")
+    assert QFunctional.load(tmp_path / "model.zip").warmup_distribution == "multiscale"
+    with pytest.raises(ValueError, match="warmup_distribution must be one of"):
+        QFunctional.load(tmp_path / "model.zip", warmup_distribution="gaussian")
+    with pytest.raises(ValueError, match="with an action_constraint"):
+        QFunctional.load(tmp_path / "model.zip", action_constraint=lambda a, o: a[:, 0] < 0)

@@ -13,6 +13,9 @@ a share ``r + (r - r^d) / (d - 1)`` (at least ``r``, whatever ``d``) of the cand
 coordinate, and half of them still have a scale above 0.5. The cost is at the edges: at ``d = 8``, about 3 % of
 multiscale candidates have a coordinate beyond 0.9, against 57 % of uniform ones.
 
+The same names serve the algorithms' ``warmup_distribution``: the random actions of the first ``learning_starts``
+steps (uniform by default, as in SB3).
+
 Selection is unchanged (the best candidate, the mean of the top ``n``), so the hard algorithms need no correction.
 The soft value of Eq. 7 (``log mean exp``) and the entropy of the Boltzmann policy are estimates over *uniform*
 samples, so the soft variant (``ent_coef``) takes ``"uniform"`` only.
@@ -24,11 +27,11 @@ import torch as th
 SAMPLE_DISTRIBUTIONS = ("uniform", "multiscale")
 
 
-def check_sample_distribution(sample_distribution: object) -> str:
-    """The name, checked: a clear ``ValueError`` listing the valid ones otherwise."""
+def check_sample_distribution(sample_distribution: object, keyword: str = "sample_distribution") -> str:
+    """The name, checked: a clear ``ValueError`` (naming ``keyword``) listing the valid ones otherwise."""
     if not isinstance(sample_distribution, str) or sample_distribution not in SAMPLE_DISTRIBUTIONS:
         raise ValueError(
-            f"sample_distribution must be one of {', '.join(repr(name) for name in SAMPLE_DISTRIBUTIONS)}, "
+            f"{keyword} must be one of {', '.join(repr(name) for name in SAMPLE_DISTRIBUTIONS)}, "
             f"got {sample_distribution!r}"
         )
     return sample_distribution

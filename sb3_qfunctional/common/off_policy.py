@@ -34,7 +34,7 @@ from sb3_qfunctional.common.action_constraints import (
     resolve_action_constraint,
 )
 from sb3_qfunctional.common.action_optimizers import make_action_optimizer
-from sb3_qfunctional.common.action_sampling import check_sample_distribution
+from sb3_qfunctional.common.action_sampling import check_sample_distribution, draw_actions
 from sb3_qfunctional.common.finite_checks import UpdateChecks, check_env_values
 from sb3_qfunctional.common.policies import (
     CnnPolicy,
@@ -163,7 +163,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
     :param env: The environment to learn from (if registered in Gym, can be str); its action space must be a bounded Box
     :param learning_rate: learning rate for Adam, or a schedule of the progress remaining (from 1 to 0)
     :param buffer_size: size of the replay buffer
-    :param learning_starts: how many uniformly random steps to collect before learning starts
+    :param learning_starts: how many random steps (see ``warmup_distribution``) to collect before learning starts
     :param batch_size: Minibatch size for each gradient update
     :param tau: the soft update coefficient ("Polyak update", between 0 and 1)
     :param gamma: the discount factor
@@ -192,6 +192,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
         coefficients come from the online networks, in the same forward pass as the current states (so that batch
         renormalisation, ``policy_kwargs=dict(normalization="batch_renorm")``, normalises both with the same batch
         statistics), and are not differentiated.
+    :param warmup_distribution: the distribution of the random actions of the first ``learning_starts`` steps:
+        ``"uniform"`` (default, SB3's) on the action space, or ``"multiscale"`` (each uniform action scaled by its own
+        factor from ``U(0, 1)``: calm actions too; ``common.action_sampling``). Exploration noise is added as in SB3.
+        ``"multiscale"`` is not available with an ``action_constraint``, whose warm-up samples the feasible set.
     :param double_q: ``False`` (default, the paper's): each next state's value is the max (or top-n mean) of the target
         networks' sampled Q. ``True``, as in double Q-learning: the online networks choose the candidates (the max or
         top-n of their mean Q) and the target networks value them (the minimum over the critics at those candidates),
@@ -269,6 +273,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ent_coef: float | str | None = None,
         target_entropy: float | str = "auto",
         target_network: bool = True,
+        warmup_distribution: str = "uniform",
         double_q: bool = False,
         action_optimizer: str | None = None,
         action_optimizer_kwargs: dict[str, Any] | None = None,
@@ -294,6 +299,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.target_network = target_network
+        self.warmup_distribution = warmup_distribution
         self.double_q = double_q
         self.compile_update = compile_update
         self.action_optimizer = action_optimizer
@@ -344,11 +350,20 @@ class BaseQFunctional(OffPolicyAlgorithm):
         #: whether the model has been given a ``VecNormalize`` env (saved: a loaded model then warns without one)
         self.observations_normalized = False
         self._warned_normalized_constraint = False
+        self._check_warmup_constraint()
         if self.action_constraint is not None and _init_setup_model:
             # Probed here, before the replay buffer is allocated: a wrong output is a clear error at once.
             ConstraintMask(self.action_constraint, cast(spaces.Box, self.action_space), self.observation_space)
         if _init_setup_model:
             self._setup_model()
+
+    def _check_warmup_constraint(self) -> None:
+        """Under an action constraint the warm-up samples the feasible set uniformly: no other warm-up distribution."""
+        if self.action_constraint is not None and self.warmup_distribution != "uniform":
+            raise ValueError(
+                f"warmup_distribution={self.warmup_distribution!r} with an action_constraint: the constrained warm-up "
+                "samples the feasible set uniformly; use warmup_distribution='uniform' (or action_constraint=None)"
+            )
 
     def _check_sample_distribution(self, policy_kwargs: dict[str, Any]) -> None:
         """The soft variant's estimates assume uniform candidates (``common.action_sampling``)."""
@@ -371,6 +386,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         check_target_entropy(self.target_entropy)
         self.target_network = check_bool("target_network", self.target_network)
         self.double_q = check_bool("double_q", self.double_q)
+        self.warmup_distribution = check_sample_distribution(self.warmup_distribution, "warmup_distribution")
         if self.double_q and not self.target_network:
             raise ValueError(
                 "double_q=True chooses with the online networks and values with the target ones: it needs "
@@ -466,6 +482,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         # __init__'s checks: "auto" is resolved against the env given to load(), and a bad value is a clear error.
         self._check_settings()
         self.action_constraint = resolve_action_constraint(self.action_constraint, self.env)
+        self._check_warmup_constraint()
         # The policy is built from the user's policy_kwargs plus what the algorithm owns; the user's
         # dict itself is stored (and saved) unchanged.
         user_policy_kwargs = self.policy_kwargs
@@ -850,6 +867,12 @@ class BaseQFunctional(OffPolicyAlgorithm):
         :return: the action for the env and the scaled action for the replay buffer
         """
         constraint = self.policy.constraint
+        if constraint is None and self.num_timesteps < learning_starts and self.warmup_distribution != "uniform":
+            scaled_action = draw_actions(self.warmup_distribution, n_envs, self.policy.action_dim, self.device)
+            buffer_action = scaled_action.cpu().numpy()
+            if action_noise is not None:  # as SB3 does
+                buffer_action = np.clip(buffer_action + action_noise(), -1, 1)
+            return self.policy.unscale_action(buffer_action), buffer_action
         if constraint is None:
             return super()._sample_action(learning_starts, action_noise, n_envs)
         assert self._last_obs is not None, "self._last_obs was not set"
