@@ -31,8 +31,7 @@ def check_sample_distribution(sample_distribution: object, keyword: str = "sampl
     """The name, checked: a clear ``ValueError`` (naming ``keyword``) listing the valid ones otherwise."""
     if not isinstance(sample_distribution, str) or sample_distribution not in SAMPLE_DISTRIBUTIONS:
         raise ValueError(
-            f"{keyword} must be one of {', '.join(repr(name) for name in SAMPLE_DISTRIBUTIONS)}, "
-            f"got {sample_distribution!r}"
+            f"{keyword} must be one of {', '.join(repr(name) for name in SAMPLE_DISTRIBUTIONS)}, got {sample_distribution!r}"
         )
     return sample_distribution
 

@@ -389,8 +389,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         self.warmup_distribution = check_sample_distribution(self.warmup_distribution, "warmup_distribution")
         if self.double_q and not self.target_network:
             raise ValueError(
-                "double_q=True chooses with the online networks and values with the target ones: it needs "
-                "target_network=True"
+                "double_q=True chooses with the online networks and values with the target ones: it needs target_network=True"
             )
         if self.double_q and self.ent_coef is not None:
             raise ValueError(f"double_q=True chooses actions, but with ent_coef={self.ent_coef!r} the target is a soft value")
