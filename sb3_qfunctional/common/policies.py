@@ -411,8 +411,9 @@ class QFunctionalPolicy(BasePolicy):
             self.feasible_fraction = self.bank_feasible_fraction = self.bank.restrict(self.constraint.filter)
             self.masks_candidates = False
         if self.feasible_fraction == 0:
+            drawn = "uniform" if self.bank is None else self.sample_distribution
             raise ValueError(
-                f"The action constraint admits none of {size} random actions: its feasible set is empty, or too small "
+                f"The action constraint admits none of {size} {drawn} actions: its feasible set is empty, or too small "
                 "to sample (check the constraint's units: it receives actions in the env's own units, within the "
                 f"bounds {self.action_space.low} to {self.action_space.high})"
             )
