@@ -110,7 +110,7 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
         for i, activation in enumerate(network.activations)
     ]
     first, last, bias = [], [], []
-    chosen_norm, candidate_norm, zero_gap, chosen_edge = [], [], [], []
+    chosen_norm, zero_gap, chosen_edge = [], [], []
     candidates, candidate_features = policy.deterministic_candidates, policy.deterministic_features
     zero_features = policy.basis(th.zeros(1, policy.action_dim, device=policy.device))
     try:
@@ -118,16 +118,15 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
             for obs, actions, rewards, terminated in played:
                 coefficients = policy.q_net(th.as_tensor(obs, device=policy.device))  # [C, B, F]
                 features = policy.basis(th.as_tensor(actions, device=policy.device))  # [B, F]
-                q = (coefficients * features).sum(-1).min(dim=0).values.cpu().numpy()  # [B]
+                q = policy.evaluate_paired(coefficients, features).min(dim=0).values.cpu().numpy()  # [B]
                 returns = discounted_returns(np.clip(rewards, -clip_reward, clip_reward), model.gamma)
                 first.append((q[0], returns[0]))
                 if terminated:
                     last.append((q[-5:].mean(), returns[-5:].mean()))
                     bias.extend(q - returns)
-                q_all = th.einsum("cbf,kf->cbk", coefficients, candidate_features).min(dim=0).values  # [B, K]
-                q_zero = th.einsum("cbf,kf->cbk", coefficients, zero_features).min(dim=0).values[:, 0]
+                q_all = policy.evaluate_shared(coefficients, candidate_features).min(dim=0).values  # [B, K]
+                q_zero = policy.evaluate_shared(coefficients, zero_features).min(dim=0).values[:, 0]  # [B]
                 chosen_norm.append(float(np.linalg.norm(actions, axis=1).mean()))
-                candidate_norm.append(candidates.norm(dim=1).mean().item())
                 chosen_edge.append(float((np.abs(actions).max(axis=1) > EDGE).mean()))
                 zero_gap.append((q_zero - q_all.max(dim=1).values).mean().item())
     finally:
@@ -153,7 +152,7 @@ def diagnose(model: Any, played: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
         bias=float(np.mean(bias)) if bias else None,
         saturation=saturation,
         chosen_norm=float(np.mean(chosen_norm)),
-        candidate_norm=float(np.mean(candidate_norm)),
+        candidate_norm=candidates.norm(dim=1).mean().item(),
         chosen_edge=float(np.mean(chosen_edge)),
         candidate_edge=(candidates.abs().amax(dim=1) > EDGE).float().mean().item(),
         zero_gap=float(np.mean(zero_gap)),

@@ -350,7 +350,6 @@ class BaseQFunctional(OffPolicyAlgorithm):
         #: whether the model has been given a ``VecNormalize`` env (saved: a loaded model then warns without one)
         self.observations_normalized = False
         self._warned_normalized_constraint = False
-        self._check_warmup_constraint()
         if self.action_constraint is not None and _init_setup_model:
             # Probed here, before the replay buffer is allocated: a wrong output is a clear error at once.
             ConstraintMask(self.action_constraint, cast(spaces.Box, self.action_space), self.observation_space)
@@ -762,17 +761,18 @@ class BaseQFunctional(OffPolicyAlgorithm):
 
         :return: ``[n_critics, B, F]`` each, and ``None`` for the third without ``double_q``
         """
+        online_next_coefficients = None
         if self.q_net_target is None or self.double_q:
             joint = self.q_net(concatenate_observations(observations, next_observations))  # [n_critics, 2B, F]
             coefficients, online_next_coefficients = joint.chunk(2, dim=1)
-            if self.q_net_target is None:
-                return coefficients, online_next_coefficients.detach(), None
-            with th.no_grad():
-                next_coefficients = self.q_net_target(next_observations)
-            return coefficients, next_coefficients, online_next_coefficients.detach()
+            online_next_coefficients = online_next_coefficients.detach()
+        else:
+            coefficients = self.q_net(observations)
+        if self.q_net_target is None:
+            return coefficients, online_next_coefficients, None
         with th.no_grad():
             next_coefficients = self.q_net_target(next_observations)
-        return self.q_net(observations), next_coefficients, None
+        return coefficients, next_coefficients, online_next_coefficients  # (the third is None without double_q)
 
     def _next_state_values(
         self,
@@ -826,8 +826,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
                 n_feasible = None if n_feasible is None else n_feasible + feasible
             next_q_values = th.cat([next_q_values, refined_q_values.unsqueeze(-1)], dim=-1)  # [n_critics, B, K' + 1]
         if selection_coefficients is not None:
-            # Masked draws may have replaced candidates: their features are computed again then
-            features = self.policy.basis(actions) if self.policy.masks_candidates else candidate_features
+            # Masked draws append extra candidates after the first K, whose features are the only ones not known
+            features = candidate_features
+            if actions.shape[0] > features.shape[0]:
+                features = th.cat([features, self.policy.basis(actions[features.shape[0] :])])
             selection_q_values = self.policy.evaluate_shared(selection_coefficients.mean(dim=0), features)  # [B, K']
             selection_q_values = selection_q_values.masked_fill(next_q_values[0] == -th.inf, -th.inf)
             return selected_mean(selection_q_values, combine_critics_min(next_q_values), self._n_selected())

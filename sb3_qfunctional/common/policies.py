@@ -477,9 +477,7 @@ class QFunctionalPolicy(BasePolicy):
             # the saved candidates cover the old feasible set only, so they are redrawn from the whole box.
             stale = bool(module.deterministic_candidates_restricted)
         # Drawn from another distribution (a model loaded with another sample_distribution): redrawn from this one
-        stale = stale or int(module.deterministic_candidates_distribution) != SAMPLE_DISTRIBUTIONS.index(
-            module.sample_distribution
-        )
+        stale = stale or int(module.deterministic_candidates_distribution) != int(module._distribution_index())
         if stale:
             module._redraw_deterministic_candidates()  # (with their features)
         else:
