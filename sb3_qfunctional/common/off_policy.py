@@ -769,6 +769,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         else:
             coefficients = self.q_net(observations)
         if self.q_net_target is None:
+            assert online_next_coefficients is not None  # (from the joint pass)
             return coefficients, online_next_coefficients, None
         with th.no_grad():
             next_coefficients = self.q_net_target(next_observations)
