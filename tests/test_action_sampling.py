@@ -136,15 +136,37 @@ def test_the_random_warm_up_draws_from_warmup_distribution(warmup_distribution):
     assert model.policy.sample_distribution == "uniform"  # the candidates' own distribution is a separate setting
 
 
+def first_joint_non_positive(actions, observations):
+    """A state-independent constraint (``[K]``): a[0] <= 0."""
+    return actions[:, 0] <= 0
+
+
+def first_joint_against_height(actions, observations):
+    """A state-dependent one (``[B, K]``): a[0] * z <= 0, with Ant's torso height z (always positive)."""
+    return observations[:, :1] * actions[:, 0].unsqueeze(0) <= 0
+
+
+@pytest.mark.parametrize("warmup_distribution", SAMPLE_DISTRIBUTIONS)
+@pytest.mark.parametrize("constraint", [first_joint_non_positive, first_joint_against_height])
+def test_the_constrained_warm_up_draws_from_warmup_distribution_on_the_feasible_set(constraint, warmup_distribution):
+    # Both distributions are symmetric in each coordinate, so restricted to a[0] <= 0 their calm share is unchanged
+    model = QFunctionalTD3(
+        "QFPolicy", "Ant-v5", warmup_distribution=warmup_distribution, learning_starts=3000, buffer_size=3000,
+        exploration_noise=0.0, action_constraint=constraint, seed=0, policy_kwargs=dict(net_arch=[16], bank_size=2000),
+    )  # fmt: skip
+    model.learn(2500)  # all of it warm-up
+    actions = th.as_tensor(model.replay_buffer.actions[:2500, 0])
+    assert (actions[:, 0] <= 0).all() and actions.abs().max() <= 1
+    expected = expected_calm_fraction(warmup_distribution, 0.3, 8)
+    assert calm_fraction(actions, 0.3) == pytest.approx(expected, abs=0.04)
+    assert actions[:, 1:].mean(dim=0).abs().max() < 0.05  # the unconstrained joints stay centred
+
+
 def test_warmup_distribution_is_checked_and_saved(tmp_path):
     with pytest.raises(ValueError, match="warmup_distribution must be one of 'uniform', 'multiscale'"):
         QFunctionalTD3("QFPolicy", "Pendulum-v1", warmup_distribution="calm")
-    with pytest.raises(ValueError, match="with an action_constraint"):
-        QFunctional("QFPolicy", "Pendulum-v1", warmup_distribution="multiscale", action_constraint=lambda a, o: a[:, 0] < 0)
     model = QFunctional("QFPolicy", "Pendulum-v1", warmup_distribution="multiscale", buffer_size=100)
     model.save(tmp_path / "model.zip")
     assert QFunctional.load(tmp_path / "model.zip").warmup_distribution == "multiscale"
     with pytest.raises(ValueError, match="warmup_distribution must be one of"):
         QFunctional.load(tmp_path / "model.zip", warmup_distribution="gaussian")
-    with pytest.raises(ValueError, match="with an action_constraint"):
-        QFunctional.load(tmp_path / "model.zip", action_constraint=lambda a, o: a[:, 0] < 0)

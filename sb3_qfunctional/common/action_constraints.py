@@ -29,6 +29,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_qfunctional.common.action_sampling import draw_actions
 from sb3_qfunctional.envs.constraints import ActionConstraint, check_mask
 
 #: extra draws of ``K`` candidates for a state that has no feasible one, before the error
@@ -270,15 +271,22 @@ def mask_rows(
     return MaskedTable(table.masked_fill(~full_mask, -th.inf), all_drawn, full_mask.count_nonzero(dim=1), n_drawn)
 
 
-def feasible_uniform_actions(
-    constraint: ConstraintMask, n_envs: int, observations: Any, n_candidates: int, device: th.device
+def feasible_random_actions(
+    constraint: ConstraintMask,
+    n_envs: int,
+    observations: Any,
+    n_candidates: int,
+    device: th.device,
+    sample_distribution: str = "uniform",
 ) -> th.Tensor:
     """
-    The random warm-up under a constraint: one uniform action of the feasible set per env, by rejection (a random
-    feasible one of ``n_candidates`` uniform draws, with up to ``MAX_EXTRA_ROUNDS`` more draws). Torch's global
-    generator draws them (seeded by SB3's ``set_random_seed``).
+    The random warm-up under a constraint: one action per env from ``sample_distribution`` restricted to the
+    feasible set, by rejection (a random feasible one of ``n_candidates`` draws, with up to ``MAX_EXTRA_ROUNDS`` more
+    draws). ``"uniform"`` gives the uniform distribution on the feasible set. Torch's global generator draws them
+    (seeded by SB3's ``set_random_seed``).
 
     :param observations: the envs' current observations, in the env's units
+    :param sample_distribution: one of ``common.action_sampling.SAMPLE_DISTRIBUTIONS``
     :return: ``[n_envs, d]`` in ``[-1, 1]``
     """
     action_dim = constraint.low.shape[0]
@@ -286,7 +294,7 @@ def feasible_uniform_actions(
     missing = th.ones(n_envs, dtype=th.bool, device=device)
     n_drawn = 0
     for _ in range(1 + MAX_EXTRA_ROUNDS):
-        candidates = th.rand(n_candidates, action_dim, device=device) * 2 - 1  # [K, d]
+        candidates = draw_actions(sample_distribution, n_candidates, action_dim, device)  # [K, d]
         mask = constraint.shared(candidates, observations, n_envs)  # [n_envs, K]
         n_drawn += n_candidates
         # a random feasible candidate per env (not the first: envs with the same feasible set would act alike)

@@ -30,7 +30,7 @@ from sb3_qfunctional.common.action_constraints import (
     ConstraintMask,
     VecNormalizeObservations,
     feasible_noisy_actions,
-    feasible_uniform_actions,
+    feasible_random_actions,
     resolve_action_constraint,
 )
 from sb3_qfunctional.common.action_optimizers import make_action_optimizer
@@ -195,7 +195,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
     :param warmup_distribution: the distribution of the random actions of the first ``learning_starts`` steps:
         ``"uniform"`` (default, SB3's) on the action space, or ``"multiscale"`` (each uniform action scaled by its own
         factor from ``U(0, 1)``: calm actions too; ``common.action_sampling``). Exploration noise is added as in SB3.
-        ``"multiscale"`` is not available with an ``action_constraint``, whose warm-up samples the feasible set.
+        Under an ``action_constraint`` the warm-up draws from the distribution restricted to the feasible set.
     :param double_q: ``False`` (default, the paper's): each next state's value is the max (or top-n mean) of the target
         networks' sampled Q. ``True``, as in double Q-learning: the online networks choose the candidates (the max or
         top-n of their mean Q) and the target networks value them (the minimum over the critics at those candidates),
@@ -356,14 +356,6 @@ class BaseQFunctional(OffPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
-    def _check_warmup_constraint(self) -> None:
-        """Under an action constraint the warm-up samples the feasible set uniformly: no other warm-up distribution."""
-        if self.action_constraint is not None and self.warmup_distribution != "uniform":
-            raise ValueError(
-                f"warmup_distribution={self.warmup_distribution!r} with an action_constraint: the constrained warm-up "
-                "samples the feasible set uniformly; use warmup_distribution='uniform' (or action_constraint=None)"
-            )
-
     def _check_sample_distribution(self, policy_kwargs: dict[str, Any]) -> None:
         """The soft variant's estimates assume uniform candidates (``common.action_sampling``)."""
         sample_distribution = check_sample_distribution(policy_kwargs.get("sample_distribution", "uniform"))
@@ -480,7 +472,6 @@ class BaseQFunctional(OffPolicyAlgorithm):
         # __init__'s checks: "auto" is resolved against the env given to load(), and a bad value is a clear error.
         self._check_settings()
         self.action_constraint = resolve_action_constraint(self.action_constraint, self.env)
-        self._check_warmup_constraint()
         # The policy is built from the user's policy_kwargs plus what the algorithm owns; the user's
         # dict itself is stored (and saved) unchanged.
         user_policy_kwargs = self.policy_kwargs
@@ -864,7 +855,8 @@ class BaseQFunctional(OffPolicyAlgorithm):
     ) -> tuple[np.ndarray, np.ndarray]:
         """
         SB3's exploration, with feasible actions only under an action constraint: the random warm-up samples the
-        feasible set (rejection), the policy acts among feasible candidates, and infeasible noise is redrawn.
+        feasible set (by rejection, from ``warmup_distribution``), the policy acts among feasible candidates, and
+        infeasible noise is redrawn.
 
         :return: the action for the env and the scaled action for the replay buffer
         """
@@ -883,7 +875,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
         assert raw_obs is not None
         observations = obs_as_tensor(raw_obs, self.device)
         if self.num_timesteps < learning_starts:
-            scaled = feasible_uniform_actions(constraint, n_envs, observations, self.n_action_samples, self.device)
+            scaled = feasible_random_actions(
+                constraint, n_envs, observations, self.n_action_samples, self.device, self.warmup_distribution
+            )
         else:
             unscaled, _ = self.policy.predict(self._last_obs, deterministic=False, constraint_observation=raw_obs)
             scaled = th.as_tensor(self.policy.scale_action(unscaled), dtype=th.float32, device=self.device)
