@@ -76,6 +76,10 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                    (*FAST, policy_kwargs(sample_distribution="'multiscale'"))),
     "multiscale_warmup": ("multiscale, and the random warm-up drawn from it too (calm warm-up data)",
                           (*FAST, policy_kwargs(sample_distribution="'multiscale'"), "warmup_distribution:'multiscale'")),
+    "multiscale_warmup_fourier": ("multiscale_warmup with the Fourier basis (features of one norm everywhere in the box, "
+                                  "so noise in the coefficients does not favour edge actions; `benchmarks/edge_bias.py`)",
+                                  (*FAST, policy_kwargs(basis="'fourier'", sample_distribution="'multiscale'"),
+                                   "warmup_distribution:'multiscale'")),
     "double_q": ("lr1e-3_ls5k, the target's candidates chosen by the online networks, valued by the target ones",
                  (*FAST, "double_q:True")),
 }  # fmt: skip

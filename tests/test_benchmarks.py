@@ -14,7 +14,16 @@ import torch as th
 import yaml
 from torch import nn
 
-from benchmarks import ablations, action_optimizers, critic_diagnostics, policy_quality, sampling_sweep, speed, sweeps
+from benchmarks import (
+    ablations,
+    action_optimizers,
+    critic_diagnostics,
+    edge_bias,
+    policy_quality,
+    sampling_sweep,
+    speed,
+    sweeps,
+)
 from sb3_qfunctional import QFunctional, QFunctionalTD3, paper, reporting
 from sb3_qfunctional.compare import (
     ARCHIVE_FOLDER_NAME,
@@ -619,3 +628,18 @@ def test_critic_diagnostics_counts_dead_relu_units_per_critic_and_refuses_other_
 def test_critic_diagnostics_rejects_no_episodes(tmp_path):
     with pytest.raises(SystemExit):
         critic_diagnostics.main(["--agent", "x.zip", "Pendulum-v1", "--episodes", "0"])
+
+
+def test_edge_bias_measures_the_polynomial_bases_edge_bias_and_the_fourier_bases_flat_norm(tmp_path):
+    th.manual_seed(0)
+    legendre = edge_bias.measure("legendre", 8, 3, "multiscale", 5000, 200)
+    fourier = edge_bias.measure("fourier", 8, 3, "multiscale", 5000, 200)
+    assert legendre["features"] == 165 and fourier["features"] == 330
+    assert legendre["edge"] > 3 * legendre["calm"]  # Legendre features grow toward the box's edges
+    assert fourier["edge"] == pytest.approx(fourier["calm"], rel=1e-4)  # cos^2 + sin^2: the same norm everywhere
+    # pure noise's argmax sits at the edge far more often than the candidates do, and less so with a flat norm
+    assert legendre["argmax_edge"] > 5 * legendre["candidates_edge"]
+    assert fourier["argmax_edge"] < legendre["argmax_edge"]
+    report = edge_bias.main(["--n-candidates", "2000", "--n-draws", "50", "--output", str(tmp_path / "edge.md")])
+    rows = [line for line in report.read_text().splitlines() if line.startswith("| ") and "basis" not in line]
+    assert [row.split(" | ")[0] for row in rows] == ["| fourier", "| legendre", "| polynomial"]
