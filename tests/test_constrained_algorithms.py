@@ -61,6 +61,7 @@ ALGORITHMS = {
     "td3_cem_refined": (QFunctionalTD3, dict(exploration_noise=0.5, action_optimizer="cem")),
     "hard_greedy_noise": (QFunctional, dict(exploration_noise=0.5)),
     "td3_double_q": (QFunctionalTD3, dict(exploration_noise=0.5, double_q=True)),  # chooses among feasible only
+    "td3_min_acting": (QFunctionalTD3, dict(exploration_noise=0.5, policy_kwargs=dict(acting_reduction="min"))),
     "soft_boltzmann": (QFunctional, dict(ent_coef=0.1)),
 }
 

@@ -312,3 +312,45 @@ def test_double_q_is_checked_saved_and_loaded(tmp_path):
     switched.learn(60)
     with pytest.raises(ValueError, match="the target is a soft value"):  # the saved double_q, checked on load
         QFunctionalTD3.load(tmp_path / "model.zip", ent_coef=0.1)
+
+
+def test_acting_reduction_min_maximises_the_minimum_over_the_critics():
+    from sb3_qfunctional.common.selection import combine_critics_min
+
+    model = QFunctionalTD3(
+        "QFPolicy", QuadraticBandit(), seed=0, policy_kwargs=fast_policy(acting_reduction="min"), **FAST
+    )  # fmt: skip
+    model.learn(120)
+    policy = model.policy
+    observations = th.rand(64, 3) * 2 - 1
+    with th.no_grad():
+        coefficients = policy.q_net(observations)  # [2, B, F]
+        per_critic = policy.evaluate_shared(coefficients, policy.deterministic_features)  # [2, B, K]
+        expected = policy.deterministic_candidates[combine_critics_min(per_critic).argmax(dim=1)]
+        by_mean = policy.deterministic_candidates[per_critic.mean(dim=0).argmax(dim=1)]
+        th.testing.assert_close(policy._predict(observations, deterministic=True), expected)
+        assert not th.equal(expected, by_mean)  # the two reductions choose differently in some states
+        # fresh draws: the same candidates as sample_candidates draws from the same generator state
+        th.manual_seed(1)
+        candidates, features = policy.sample_candidates(policy.n_action_samples)
+        fresh = candidates[combine_critics_min(policy.evaluate_shared(coefficients, features)).argmax(dim=1)]
+        th.manual_seed(1)
+        th.testing.assert_close(policy._predict(observations, deterministic=False), fresh)
+
+
+def test_acting_reduction_is_checked_saved_and_loaded(tmp_path):
+    with pytest.raises(ValueError, match="acting_reduction must be one of 'mean', 'min'"):
+        QFunctionalTD3("QFPolicy", QuadraticBandit(), policy_kwargs=dict(acting_reduction="max"))
+    with pytest.raises(ValueError, match="the optimizer refines the critics' mean Q"):
+        QFunctionalTD3("QFPolicy", QuadraticBandit(), action_optimizer="cem", policy_kwargs=dict(acting_reduction="min"))
+    with pytest.raises(ValueError, match="the Boltzmann policy and its entropy"):
+        QFunctional("QFPolicy", QuadraticBandit(), ent_coef=0.1, policy_kwargs=dict(acting_reduction="min"))
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(), seed=0, policy_kwargs=fast_policy(acting_reduction="min"), **FAST)
+    model.learn(60)
+    observations = th.rand(16, 3).numpy()
+    model.save(tmp_path / "model.zip")
+    loaded = QFunctionalTD3.load(tmp_path / "model.zip")
+    assert loaded.policy.acting_reduction == "min"
+    assert (loaded.predict(observations, deterministic=True)[0] == model.predict(observations, deterministic=True)[0]).all()
+    with pytest.raises(ValueError, match="the Boltzmann policy and its entropy"):  # the saved setting, checked on load
+        QFunctionalTD3.load(tmp_path / "model.zip", ent_coef=0.1)

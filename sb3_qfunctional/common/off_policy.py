@@ -45,7 +45,13 @@ from sb3_qfunctional.common.policies import (
     check_policy_kwargs,
 )
 from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int
-from sb3_qfunctional.common.selection import boltzmann_entropy, combine_critics_min, selected_mean, soft_value
+from sb3_qfunctional.common.selection import (
+    boltzmann_entropy,
+    check_acting_reduction,
+    combine_critics_min,
+    selected_mean,
+    soft_value,
+)
 
 SelfBaseQFunctional = TypeVar("SelfBaseQFunctional", bound="BaseQFunctional")
 
@@ -309,7 +315,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         for key, owner in ALGORITHM_POLICY_KWARGS.items():
             if key in policy_kwargs:
                 raise ValueError(f"{key} is set by the algorithm ({owner}), not in policy_kwargs")
-        self._check_sample_distribution(policy_kwargs)
+        self._check_policy_kwargs_with_ent_coef(policy_kwargs)
         if env is not None:
             env = maybe_make_env(env, verbose)
             action_space = check_action_space(env.action_space)
@@ -356,14 +362,23 @@ class BaseQFunctional(OffPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
-    def _check_sample_distribution(self, policy_kwargs: dict[str, Any]) -> None:
-        """The soft variant's estimates assume uniform candidates (``common.action_sampling``)."""
+    def _check_policy_kwargs_with_ent_coef(self, policy_kwargs: dict[str, Any]) -> None:
+        """
+        The soft variant's estimates assume uniform candidates (``common.action_sampling``), and its Boltzmann
+        policy the critics' mean Q (whose entropy it measures).
+        """
         sample_distribution = check_sample_distribution(policy_kwargs.get("sample_distribution", "uniform"))
         if sample_distribution != "uniform" and self.ent_coef is not None:
             raise ValueError(
                 f"sample_distribution={sample_distribution!r} with ent_coef={self.ent_coef!r}: the soft value and the "
                 "Boltzmann policy's entropy are estimated over uniform samples; use sample_distribution='uniform' "
                 "with ent_coef, or ent_coef=None"
+            )
+        acting_reduction = check_acting_reduction(policy_kwargs.get("acting_reduction", "mean"))
+        if acting_reduction != "mean" and self.ent_coef is not None:
+            raise ValueError(
+                f"acting_reduction={acting_reduction!r} with ent_coef={self.ent_coef!r}: the Boltzmann policy and its "
+                "entropy are those of the critics' mean Q; use acting_reduction='mean' with ent_coef, or ent_coef=None"
             )
 
     def _check_settings(self) -> None:
@@ -391,7 +406,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
                 f"action_optimizer={self.action_optimizer!r} refines a maximum, but with ent_coef={self.ent_coef!r} the "
                 "policy is a Boltzmann draw and the target a soft value: use one or the other"
             )
-        self._check_sample_distribution(getattr(self, "policy_kwargs", None) or {})
+        self._check_policy_kwargs_with_ent_coef(getattr(self, "policy_kwargs", None) or {})
         if optimizer is not None and optimizer.refine_targets and self.double_q:
             raise ValueError("double_q=True with refine_targets=True: the refined maximiser is the target networks' own")
         if optimizer is not None and optimizer.refine_targets and optimizer.n_candidates_needed > self.n_bootstrap_samples:

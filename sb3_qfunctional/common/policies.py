@@ -31,7 +31,7 @@ from sb3_qfunctional.common.action_sampling import SAMPLE_DISTRIBUTIONS, check_s
 from sb3_qfunctional.common.action_constraints import ConstraintMask, MaskedTable, mask_rows
 from sb3_qfunctional.common.action_optimizers import ActionOptimizer, make_action_optimizer
 from sb3_qfunctional.common.bases import ActionBasis, evaluate_paired, evaluate_per_state, evaluate_shared, make_basis
-from sb3_qfunctional.common.selection import boltzmann_index, greedy_index
+from sb3_qfunctional.common.selection import boltzmann_index, check_acting_reduction, combine_critics_min, greedy_index
 from sb3_qfunctional.common.torch_layers import NORMALIZATIONS, EnsembleMLP
 from sb3_qfunctional.common.validation import check_bool, check_finite_number, check_positive_int, user_stacklevel
 from sb3_qfunctional.envs.constraints import ActionConstraint
@@ -262,6 +262,11 @@ class QFunctionalPolicy(BasePolicy):
         (default, the paper's) on ``[-1, 1]^d``, or ``"multiscale"``, each uniform candidate scaled by its own
         factor from ``U(0, 1)``, so that some are small in every coordinate (``common.action_sampling``). The
         random warm-up stays uniform. The soft algorithms (``ent_coef``) take ``"uniform"`` only.
+    :param acting_reduction: how acting combines the critics: ``"mean"`` (default, the paper's) maximises their mean
+        Q, the Q of their mean coefficients (one GEMM); ``"min"`` maximises their element-wise minimum, as SAC's actor
+        does, so that actions where the critics disagree rank lower (one GEMM per critic). The targets are
+        unchanged. ``"min"`` is a ``ValueError`` with an ``action_optimizer`` (which climbs the mean's Q) and with
+        the soft algorithms (``ent_coef``).
     :param temperature: Boltzmann temperature of ``predict(deterministic=False)`` (Eq. 7): with ``tau > 0`` one
         candidate is drawn with probability ``softmax(Q / tau)``; 0 picks the best candidate. It is a buffer of the
         policy (saved with it); the soft algorithms keep it equal to their entropy coefficient.
@@ -316,6 +321,7 @@ class QFunctionalPolicy(BasePolicy):
         n_critics: int = 1,
         n_action_samples: int = 1000,
         sample_distribution: str = "uniform",
+        acting_reduction: str = "mean",
         temperature: float = 0.0,
         bank_size: int | None = None,
         bank_memory_mb: float = DEFAULT_BANK_MEMORY_MB,
@@ -358,6 +364,12 @@ class QFunctionalPolicy(BasePolicy):
         self.n_critics = check_positive_int("n_critics", n_critics)
         self.n_action_samples = self._check_n_action_samples(n_action_samples)
         self.sample_distribution = check_sample_distribution(sample_distribution)
+        self.acting_reduction = check_acting_reduction(acting_reduction)
+        if self.acting_reduction != "mean" and self.action_optimizer is not None:
+            raise ValueError(
+                f"acting_reduction={self.acting_reduction!r} with action_optimizer={self.action_optimizer.name!r}: the "
+                "optimizer refines the critics' mean Q; use acting_reduction='mean' with an action_optimizer"
+            )
         self.bank_size = bank_size
         self.bank_memory_mb = bank_memory_mb
         self.share_features_extractor = share_features_extractor
@@ -696,7 +708,8 @@ class QFunctionalPolicy(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """
         The action for the mean of the critics (the mean of their Q is the Q of their mean coefficients, so this
-        costs one GEMM whatever the number of critics): the best of the fixed candidates when ``deterministic``;
+        costs one GEMM whatever the number of critics), or for their minimum (``acting_reduction="min"``, one GEMM
+        per critic): the best of the fixed candidates when ``deterministic``;
         otherwise the best of freshly drawn candidates (Eq. 6), or a Boltzmann draw among them when the
         ``temperature`` is positive (Eq. 7). An ``action_optimizer`` then refines the greedy choice; when
         ``deterministic``, its random draws come from a generator seeded afresh on each call, so an observation
@@ -709,13 +722,17 @@ class QFunctionalPolicy(BasePolicy):
             candidates, features = self.deterministic_candidates, self.deterministic_features
         else:
             candidates, features = self.sample_candidates(self.n_action_samples)
-        coefficients = self.q_net(observation).mean(dim=0)  # [B, F]
-        q_values = self.evaluate_shared(coefficients, features)  # [B, K]
+        coefficients = self.q_net(observation)  # [C, B, F]
+        if self.acting_reduction == "mean":
+            coefficients = coefficients.mean(dim=0)  # [B, F]
+        q_values = self.evaluate_shared(coefficients, features)  # [B, K], or [C, B, K] for "min"
         generator = th.Generator(device=coefficients.device).manual_seed(0) if deterministic else None
         env_observations = self.constraint_observations(observation)
         if self.masks_candidates:
             masked = self.mask_infeasible(coefficients, candidates, q_values, env_observations, generator=generator)
             q_values, candidates = masked.q_values, masked.candidates
+        if self.acting_reduction == "min":
+            q_values = combine_critics_min(q_values)  # [B, K]
         if not deterministic and self.temperature.item() > 0:
             return candidates[boltzmann_index(q_values, self.temperature)]
         if self.action_optimizer is None:
@@ -741,6 +758,7 @@ class QFunctionalPolicy(BasePolicy):
                 n_critics=self.n_critics,
                 n_action_samples=self.n_action_samples,
                 sample_distribution=self.sample_distribution,
+                acting_reduction=self.acting_reduction,
                 temperature=float(self.temperature),
                 bank_size=self.bank_size,
                 bank_memory_mb=self.bank_memory_mb,

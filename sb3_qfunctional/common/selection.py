@@ -28,6 +28,19 @@ def combine_critics_min(q_values: th.Tensor) -> th.Tensor:
     return q_values.amin(dim=0)
 
 
+#: how acting combines the critics' Q-values, the default first: ``"mean"`` (the paper's; the Q of the mean
+#: coefficients, one GEMM) or ``"min"`` (the element-wise minimum, as SAC's actor maximises; one GEMM per critic)
+ACTING_REDUCTIONS = ("mean", "min")
+
+
+def check_acting_reduction(acting_reduction: object) -> str:
+    """The name, checked: a clear ``ValueError`` listing the valid ones otherwise."""
+    if not isinstance(acting_reduction, str) or acting_reduction not in ACTING_REDUCTIONS:
+        valid = ", ".join(repr(name) for name in ACTING_REDUCTIONS)
+        raise ValueError(f"acting_reduction must be one of {valid}, got {acting_reduction!r}")
+    return acting_reduction
+
+
 def greedy_index(q_values: th.Tensor) -> th.Tensor:
     """
     Eq. 6, policy: the index of the best sampled action.
