@@ -80,6 +80,10 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                                   "so noise in the coefficients does not favour edge actions; `benchmarks/edge_bias.py`)",
                                   (*FAST, policy_kwargs(basis="'fourier'", sample_distribution="'multiscale'"),
                                    "warmup_distribution:'multiscale'")),
+    "multiscale_warmup_min": ("multiscale_warmup, acting on the minimum over the critics, as SAC's actor does "
+                              "(candidates where they disagree rank lower)",
+                              (*FAST, policy_kwargs(sample_distribution="'multiscale'", acting_reduction="'min'"),
+                               "warmup_distribution:'multiscale'")),
     "double_q": ("lr1e-3_ls5k, the target's candidates chosen by the online networks, valued by the target ones",
                  (*FAST, "double_q:True")),
 }  # fmt: skip
