@@ -24,11 +24,10 @@ from pathlib import Path
 
 import torch as th
 
+from benchmarks.critic_diagnostics import EDGE  # the diagnostics' edge: a coordinate beyond it in magnitude
 from sb3_qfunctional.common.action_sampling import SAMPLE_DISTRIBUTIONS, draw_actions
 from sb3_qfunctional.common.bases import BASES, make_basis
 from sb3_qfunctional.reporting import command_line, machine_description, write_report
-
-EDGE = 0.9
 
 
 def measure(

@@ -23,17 +23,15 @@ samples, so the soft variant (``ent_coef``) takes ``"uniform"`` only.
 
 import torch as th
 
+from sb3_qfunctional.common.validation import check_choice
+
 #: the valid names, the default first
 SAMPLE_DISTRIBUTIONS = ("uniform", "multiscale")
 
 
 def check_sample_distribution(sample_distribution: object, keyword: str = "sample_distribution") -> str:
     """The name, checked: a clear ``ValueError`` (naming ``keyword``) listing the valid ones otherwise."""
-    if not isinstance(sample_distribution, str) or sample_distribution not in SAMPLE_DISTRIBUTIONS:
-        raise ValueError(
-            f"{keyword} must be one of {', '.join(repr(name) for name in SAMPLE_DISTRIBUTIONS)}, got {sample_distribution!r}"
-        )
-    return sample_distribution
+    return check_choice(keyword, sample_distribution, SAMPLE_DISTRIBUTIONS)
 
 
 def draw_actions(

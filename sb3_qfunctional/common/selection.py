@@ -12,6 +12,8 @@ import math
 
 import torch as th
 
+from sb3_qfunctional.common.validation import check_choice
+
 
 def combine_critics_min(q_values: th.Tensor) -> th.Tensor:
     """
@@ -35,10 +37,7 @@ ACTING_REDUCTIONS = ("mean", "min")
 
 def check_acting_reduction(acting_reduction: object) -> str:
     """The name, checked: a clear ``ValueError`` listing the valid ones otherwise."""
-    if not isinstance(acting_reduction, str) or acting_reduction not in ACTING_REDUCTIONS:
-        valid = ", ".join(repr(name) for name in ACTING_REDUCTIONS)
-        raise ValueError(f"acting_reduction must be one of {valid}, got {acting_reduction!r}")
-    return acting_reduction
+    return check_choice("acting_reduction", acting_reduction, ACTING_REDUCTIONS)
 
 
 def greedy_index(q_values: th.Tensor) -> th.Tensor:

@@ -36,6 +36,13 @@ def check_bool(name: str, value: Any) -> bool:
     return bool(value)
 
 
+def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    """Return ``value`` if it is one of the names ``choices``, else raise a ``ValueError`` that lists them."""
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(repr(choice) for choice in choices)}, got {value!r}")
+    return value
+
+
 def _is_library_frame(filename: str) -> bool:
     """Whether a frame's file is this package's or Stable-Baselines3's (which builds the policy for an algorithm)."""
     import stable_baselines3
