@@ -22,6 +22,8 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
+from sb3_qfunctional.common.validation import check_choice
+
 ActionConstraint = Callable[[th.Tensor, Any], th.Tensor]
 
 #: What ``ActionConstraintWrapper`` does with an infeasible action.
@@ -81,8 +83,7 @@ class ActionConstraintWrapper(gym.Wrapper):
             raise ValueError(f"ActionConstraintWrapper needs a Box action space, got {env.action_space}")
         if not callable(constraint):
             raise ValueError(f"constraint must be callable(actions, observations) -> mask, got {constraint!r}")
-        if on_violation not in ON_VIOLATION:
-            raise ValueError(f"on_violation must be one of {ON_VIOLATION}, got {on_violation!r}")
+        check_choice("on_violation", on_violation, ON_VIOLATION)
         self.action_constraint = constraint
         self.on_violation = on_violation
         self.n_violations = 0
