@@ -63,6 +63,59 @@ def test_default_hyperparameters_are_the_papers_table_2_with_the_studys_lr_and_w
     assert policy.n_critics == 2
 
 
+class StudyDefaults(QFunctionalTD3):
+    """QFunctionalTD3 with a study's choice of basis, candidates and warm-up as its class defaults."""
+
+    default_policy_kwargs = {"basis": "fourier", "sample_distribution": "multiscale"}
+    default_warmup_distribution = "multiscale"
+
+
+def choices(model):
+    return model.policy.basis.name, model.policy.sample_distribution, model.warmup_distribution
+
+
+def test_the_default_choices_apply_together_and_only_where_no_basis_is_named():
+    def make(**kwargs):
+        policy_kwargs = {"bank_size": 1000, **kwargs.pop("policy_kwargs", {})}
+        return StudyDefaults("QFPolicy", "Pendulum-v1", buffer_size=100, policy_kwargs=policy_kwargs, **kwargs)
+
+    model = make()
+    assert choices(model) == ("fourier", "multiscale", "multiscale")
+    assert model.policy_kwargs == {"basis": "fourier", "sample_distribution": "multiscale", "bank_size": 1000}
+    # a named basis keeps the paper's candidates and warm-up, whichever basis it names
+    assert choices(make(policy_kwargs=dict(basis="legendre"))) == ("legendre", "uniform", "uniform")
+    assert choices(make(policy_kwargs=dict(basis="fourier"))) == ("fourier", "uniform", "uniform")
+    # a user's own key wins
+    assert choices(make(policy_kwargs=dict(sample_distribution="uniform"))) == ("fourier", "uniform", "multiscale")
+    assert choices(make(warmup_distribution="uniform")) == ("fourier", "multiscale", "uniform")
+    assert choices(make(policy_kwargs=dict(basis="legendre"), warmup_distribution="multiscale"))[2] == "multiscale"
+    # the soft variant was not part of the study: it keeps the policy's defaults
+    assert choices(make(ent_coef=0.1)) == ("legendre", "uniform", "uniform")
+    # the shipped classes' own defaults
+    for algo in ALGOS:
+        plain = algo("QFPolicy", "Pendulum-v1", buffer_size=100, policy_kwargs=dict(bank_size=1000))
+        assert choices(plain) == (algo.default_policy_kwargs.get("basis", "legendre"),
+                                  algo.default_policy_kwargs.get("sample_distribution", "uniform"),
+                                  algo.default_warmup_distribution)  # fmt: skip
+
+
+def test_a_model_keeps_its_choices_on_load_when_the_class_defaults_change(tmp_path):
+    env = QuadraticBandit()
+    old = QFunctionalTD3("QFPolicy", env, seed=0, **fast())  # saved under the paper's defaults
+    old.learn(60)
+    old.save(tmp_path / "old.zip")
+    loaded = StudyDefaults.load(tmp_path / "old.zip", env=env)
+    assert choices(loaded) == choices(old) == ("legendre", "uniform", "uniform")
+    observation = env.reset(seed=1)[0]
+    np.testing.assert_array_equal(loaded.predict(observation, deterministic=True)[0],
+                                  old.predict(observation, deterministic=True)[0])  # fmt: skip
+    new = StudyDefaults("QFPolicy", env, seed=0, **fast())
+    new.save(tmp_path / "new.zip")
+    assert choices(QFunctionalTD3.load(tmp_path / "new.zip", env=env)) == ("fourier", "multiscale", "multiscale")
+    with pytest.raises(ValueError, match="sample_distribution='multiscale' with ent_coef"):
+        StudyDefaults.load(tmp_path / "new.zip", env=env, ent_coef=0.1)
+
+
 @pytest.mark.parametrize(("n_bootstrap_samples", "expected"), [(1000, 10), (50, 1), (250, 2)])
 def test_default_top_n_is_one_percent_of_the_bootstrap_samples(n_bootstrap_samples, expected):
     model = QFunctionalTD3("QFPolicy", QuadraticBandit(), n_bootstrap_samples=n_bootstrap_samples, **fast())

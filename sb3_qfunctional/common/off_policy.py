@@ -199,8 +199,10 @@ class BaseQFunctional(OffPolicyAlgorithm):
         renormalisation, ``policy_kwargs=dict(normalization="batch_renorm")``, normalises both with the same batch
         statistics), and are not differentiated.
     :param warmup_distribution: the distribution of the random actions of the first ``learning_starts`` steps:
-        ``"uniform"`` (default, SB3's) on the action space, or ``"multiscale"`` (each uniform action scaled by its own
-        factor from ``U(0, 1)``: calm actions too; ``common.action_sampling``). Exploration noise is added as in SB3.
+        ``"uniform"`` (SB3's) on the action space, or ``"multiscale"`` (each uniform action scaled by its own
+        factor from ``U(0, 1)``: calm actions too; ``common.action_sampling``). ``None`` (default): the class's
+        ``default_warmup_distribution`` where its ``default_policy_kwargs`` apply (``policy_kwargs`` names no
+        ``basis`` and ``ent_coef`` is ``None``), else ``"uniform"``. Exploration noise is added as in SB3.
         Under an ``action_constraint`` the warm-up draws from the distribution restricted to the feasible set.
     :param double_q: ``False`` (default, the paper's): each next state's value is the max (or top-n mean) of the target
         networks' sampled Q. ``True``, as in double Q-learning: the online networks choose the candidates (the max or
@@ -241,7 +243,9 @@ class BaseQFunctional(OffPolicyAlgorithm):
     :param n_steps: When ``n_steps > 1``, uses n-step returns (with the ``NStepReplayBuffer``)
     :param stats_window_size: Window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
-    :param policy_kwargs: additional arguments to be passed to the policy on creation (see ``QFunctionalPolicy``)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation (see ``QFunctionalPolicy``).
+        Where it names no ``basis`` and ``ent_coef`` is ``None``, the class's ``default_policy_kwargs`` are added (a
+        user's key wins), and stored and saved with it.
     :param verbose: Verbosity level: 0 for no output, 1 for info messages, 2 for debug messages
     :param seed: Seed for the pseudo random generators
     :param device: Device (cpu, cuda, ...) on which the code should be run.
@@ -256,6 +260,11 @@ class BaseQFunctional(OffPolicyAlgorithm):
     }
     #: number of critics when ``policy_kwargs`` does not say
     default_n_critics: ClassVar[int] = 1
+    #: the study's choice of policy settings (a basis and its candidates), which ``policy_kwargs`` takes when it names
+    #: no ``basis`` and ``ent_coef`` is ``None`` (see ``_with_default_choices``); empty: the policy's own defaults
+    default_policy_kwargs: ClassVar[dict[str, Any]] = {}
+    #: ``warmup_distribution`` when it is ``None`` and ``default_policy_kwargs`` applies (otherwise ``"uniform"``)
+    default_warmup_distribution: ClassVar[str] = "uniform"
     policy: QFunctionalPolicy
     q_net: CoefficientNetwork
     q_net_target: CoefficientNetwork | None
@@ -279,7 +288,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
         ent_coef: float | str | None = None,
         target_entropy: float | str = "auto",
         target_network: bool = True,
-        warmup_distribution: str = "uniform",
+        warmup_distribution: str | None = None,
         double_q: bool = False,
         action_optimizer: str | None = None,
         action_optimizer_kwargs: dict[str, Any] | None = None,
@@ -305,13 +314,14 @@ class BaseQFunctional(OffPolicyAlgorithm):
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.target_network = target_network
-        self.warmup_distribution = warmup_distribution
         self.double_q = double_q
         self.compile_update = compile_update
         self.action_optimizer = action_optimizer
         self.action_optimizer_kwargs = action_optimizer_kwargs
+        policy_kwargs, self.warmup_distribution = self._with_default_choices(
+            {} if policy_kwargs is None else dict(policy_kwargs), warmup_distribution
+        )
         self._check_settings()
-        policy_kwargs = {} if policy_kwargs is None else dict(policy_kwargs)
         for key, owner in ALGORITHM_POLICY_KWARGS.items():
             if key in policy_kwargs:
                 raise ValueError(f"{key} is set by the algorithm ({owner}), not in policy_kwargs")
@@ -361,6 +371,28 @@ class BaseQFunctional(OffPolicyAlgorithm):
             ConstraintMask(self.action_constraint, cast(spaces.Box, self.action_space), self.observation_space)
         if _init_setup_model:
             self._setup_model()
+
+    def _with_default_choices(
+        self, policy_kwargs: dict[str, Any], warmup_distribution: str | None
+    ) -> tuple[dict[str, Any], str | None]:
+        """
+        ``policy_kwargs`` and ``warmup_distribution`` with the class's study defaults filled in.
+
+        ``default_policy_kwargs`` and ``default_warmup_distribution`` are one choice, made together (multiscale
+        candidates paid off only with the Fourier basis), so they apply together: only where ``policy_kwargs`` names
+        no ``basis`` and ``ent_coef`` is ``None`` (the soft value was not part of the study). A user's own key always
+        wins. Naming a basis keeps the paper's uniform candidates and warm-up, which is what every YAML entry of this
+        package that names one has always meant.
+
+        The filled-in keys are written into the stored (and saved) ``policy_kwargs``, so that a saved model keeps its
+        basis if these defaults change; a model saved without them is rebuilt with the policy's own defaults.
+        """
+        applies = "basis" not in policy_kwargs and self.ent_coef is None
+        if applies:
+            policy_kwargs = {**self.default_policy_kwargs, **policy_kwargs}
+        if warmup_distribution is None:
+            warmup_distribution = self.default_warmup_distribution if applies else "uniform"
+        return policy_kwargs, warmup_distribution
 
     def _check_policy_kwargs_with_ent_coef(self, policy_kwargs: dict[str, Any]) -> None:
         """

@@ -54,7 +54,7 @@ class QFunctionalTD3(BaseQFunctional):
         ent_coef: float | str | None = None,
         target_entropy: float | str = "auto",
         target_network: bool = True,
-        warmup_distribution: str = "uniform",
+        warmup_distribution: str | None = None,
         double_q: bool = False,
         action_optimizer: str | None = None,
         action_optimizer_kwargs: dict[str, Any] | None = None,
