@@ -89,22 +89,32 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
 }  # fmt: skip
 
 
-#: The variant the Hopper-v5 study chose, by the rule written down before its screens ran (the notes of
-#: ``benchmarks/results/ablations_Hopper-v5_100k.md``), and the tasks whose entries in the shipped
-#: ``hyperparams/qfunctional_td3.yml`` take its overrides: the study's four tasks, and each recheck task where the
-#: choice was not worse than the paper's settings (Pendulum-v1, LunarLanderContinuous-v3). Every other entry there
-#: keeps the paper's settings. ``QFunctionalTD3``'s class defaults hold the same overrides.
+#: The variant the study chose, by the rules written down before its runs (the notes of
+#: ``benchmarks/results/ablations_Hopper-v5_100k.md`` and ``ablations_Ant-v5_50k.md``).
 CHOSEN = "lr1e-3_ls5k"
-CHOSEN_TASKS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5", "Pendulum-v1", "LunarLanderContinuous-v3")
+#: The variant each task's entry in the shipped ``hyperparams/qfunctional_td3.yml`` takes: the chosen one on the study's
+#: four tasks, and on each recheck task (Pendulum-v1, LunarLanderContinuous-v3) the latest choice its recheck found not
+#: worse than the paper's settings. Every other entry there keeps the paper's settings.
+CHOSEN_BY_TASK = {
+    "Hopper-v5": CHOSEN,
+    "Walker2d-v5": CHOSEN,
+    "HalfCheetah-v5": CHOSEN,
+    "Ant-v5": CHOSEN,
+    "Pendulum-v1": "lr1e-3_ls5k",
+    "LunarLanderContinuous-v3": "lr1e-3_ls5k",
+}
+CHOSEN_TASKS = tuple(CHOSEN_BY_TASK)
+#: The variant ``QFunctionalTD3``'s class defaults hold: the chosen one once both rechecks found it not worse.
+CLASS_DEFAULTS = "lr1e-3_ls5k"
 
 
-def chosen_overrides() -> dict[str, object]:
-    """The chosen variant's overrides as the zoo's ``-params`` reads them (``learning_rate:0.001`` -> ``0.001``)."""
+def chosen_overrides(variant: str = CHOSEN) -> dict[str, object]:
+    """A variant's overrides as the zoo's ``-params`` reads them (``learning_rate:0.001`` -> ``0.001``)."""
     from rl_zoo3.utils import StoreDict
 
     parser = argparse.ArgumentParser()
     parser.add_argument("-params", nargs="+", action=StoreDict, default={})
-    overrides: dict[str, object] = parser.parse_args(["-params", *VARIANTS[CHOSEN][1]]).params
+    overrides: dict[str, object] = parser.parse_args(["-params", *VARIANTS[variant][1]]).params
     return overrides
 
 

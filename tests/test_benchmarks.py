@@ -1,6 +1,7 @@
 """The benchmark scripts' smoke modes write their results files, with the expected columns; the compare runs resume."""
 
 import argparse
+import inspect
 import csv
 import json
 import shutil
@@ -19,6 +20,7 @@ from benchmarks import (
     action_optimizers,
     critic_diagnostics,
     edge_bias,
+    mujoco_100k,
     policy_quality,
     sampling_sweep,
     speed,
@@ -199,28 +201,30 @@ def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
 
 def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_studied_tasks():
     """
-    The entries of ``CHOSEN_TASKS`` (the four MuJoCo tasks, and the recheck tasks where the choice was not worse) in
-    the shipped ``qfunctional_td3.yml`` are the paper's with the overrides the ablations chose; every other entry, the
-    constrained tasks' included, is the paper's.
+    The entries of ``CHOSEN_TASKS`` (the four MuJoCo tasks, and the recheck tasks where a choice was not worse) in
+    the shipped ``qfunctional_td3.yml`` are the paper's with the overrides of their ``CHOSEN_BY_TASK`` variant; every
+    other entry, the constrained tasks' included, is the paper's.
     """
     from sb3_qfunctional.envs.restricted import CONSTRAINED_TASKS
 
     paper = yaml.safe_load(hyperparams_file("qfunctional_td3", "paper").read_text())
     shipped = yaml.safe_load(hyperparams_file("qfunctional_td3").read_text())
-    overrides = ablations.chosen_overrides()
-    assert overrides and set(overrides) <= set(paper["Hopper-v5"])  # it changes settings the entries write out
     assert set(ablations.CHOSEN_TASKS) <= set(shipped)
+    assert {ablations.CHOSEN_BY_TASK[task] for task in mujoco_100k.TASKS} == {ablations.CHOSEN}
+    parameters = inspect.signature(QFunctionalTD3).parameters
     for env_id, settings in shipped.items():
         expected = paper[CONSTRAINED_TASKS.get(env_id, env_id)]
         if env_id in ablations.CHOSEN_TASKS:
+            overrides = ablations.chosen_overrides(ablations.CHOSEN_BY_TASK[env_id])
+            assert overrides and set(overrides) <= set(parameters), env_id  # each one a keyword of the algorithm
             expected = {**expected, **overrides}
         assert settings == expected, env_id
 
 
 def test_qfunctional_td3s_class_defaults_are_the_papers_with_the_chosen_overrides():
     """The class defaults took the study's choice once its rechecks passed; ``QFunctional`` keeps the paper's."""
-    overrides = ablations.chosen_overrides()
-    assert overrides and set(overrides) < set(paper.hyperparams("qfunctional_td3"))
+    overrides = ablations.chosen_overrides(ablations.CLASS_DEFAULTS)
+    assert overrides and set(overrides) < set(inspect.signature(QFunctionalTD3).parameters)
     for algo, cls, changed in (("qfunctional_td3", QFunctionalTD3, overrides), ("qfunctional", QFunctional, {})):
         default = cls("QFPolicy", "Pendulum-v1", policy_kwargs=dict(bank_size=1000))
         settings = {**paper.hyperparams(algo), **changed}
@@ -229,7 +233,7 @@ def test_qfunctional_td3s_class_defaults_are_the_papers_with_the_chosen_override
         for name in settings:
             if name != "policy_kwargs":
                 assert getattr(default, name) == getattr(explicit, name), (algo, name)
-        for name in ("basis", "net_arch", "activation_fn", "normalization", "n_critics"):
+        for name in ("basis", "sample_distribution", "net_arch", "activation_fn", "normalization", "n_critics"):
             assert repr(getattr(default.policy, name)) == repr(getattr(explicit.policy, name)), (algo, name)
 
 
