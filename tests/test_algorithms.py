@@ -2,6 +2,7 @@
 
 import csv
 import zipfile
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -66,8 +67,8 @@ def test_default_hyperparameters_are_the_papers_table_2_with_the_studys_lr_and_w
 class StudyDefaults(QFunctionalTD3):
     """QFunctionalTD3 with a study's choice of basis, candidates and warm-up as its class defaults."""
 
-    default_policy_kwargs = {"basis": "fourier", "sample_distribution": "multiscale"}
-    default_warmup_distribution = "multiscale"
+    default_policy_kwargs: ClassVar[dict[str, Any]] = {"basis": "fourier", "sample_distribution": "multiscale"}
+    default_warmup_distribution: ClassVar[str] = "multiscale"
 
 
 def choices(model):
