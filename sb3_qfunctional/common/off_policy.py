@@ -374,7 +374,7 @@ class BaseQFunctional(OffPolicyAlgorithm):
 
     def _with_default_choices(
         self, policy_kwargs: dict[str, Any], warmup_distribution: str | None
-    ) -> tuple[dict[str, Any], str | None]:
+    ) -> tuple[dict[str, Any], str]:
         """
         ``policy_kwargs`` and ``warmup_distribution`` with the class's study defaults filled in.
 
