@@ -86,6 +86,8 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                                "warmup_distribution:'multiscale'")),
     "double_q": ("lr1e-3_ls5k, the target's candidates chosen by the online networks, valued by the target ones",
                  (*FAST, "double_q:True")),
+    "fourier": ("lr1e-3_ls5k with the Fourier basis (uniform candidates and warm-up)",
+                (*FAST, policy_kwargs(basis="'fourier'"))),
 }  # fmt: skip
 
 
