@@ -1,7 +1,6 @@
 """The benchmark scripts' smoke modes write their results files, with the expected columns; the compare runs resume."""
 
 import argparse
-import inspect
 import csv
 import json
 import shutil
@@ -211,12 +210,11 @@ def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_stu
     shipped = yaml.safe_load(hyperparams_file("qfunctional_td3").read_text())
     assert set(ablations.CHOSEN_TASKS) <= set(shipped)
     assert {ablations.CHOSEN_BY_TASK[task] for task in mujoco_100k.TASKS} == {ablations.CHOSEN}
-    parameters = inspect.signature(QFunctionalTD3).parameters
     for env_id, settings in shipped.items():
         expected = paper[CONSTRAINED_TASKS.get(env_id, env_id)]
         if env_id in ablations.CHOSEN_TASKS:
             overrides = ablations.chosen_overrides(ablations.CHOSEN_BY_TASK[env_id])
-            assert overrides and set(overrides) <= set(parameters), env_id  # each one a keyword of the algorithm
+            assert overrides and set(overrides) <= set(expected), env_id  # it changes settings the entries write out
             expected = {**expected, **overrides}
         assert settings == expected, env_id
 
@@ -224,7 +222,7 @@ def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_stu
 def test_qfunctional_td3s_class_defaults_are_the_papers_with_the_chosen_overrides():
     """The class defaults took the study's choice once its rechecks passed; ``QFunctional`` keeps the paper's."""
     overrides = ablations.chosen_overrides(ablations.CLASS_DEFAULTS)
-    assert overrides and set(overrides) < set(inspect.signature(QFunctionalTD3).parameters)
+    assert overrides and set(overrides) < set(paper.hyperparams("qfunctional_td3"))
     for algo, cls, changed in (("qfunctional_td3", QFunctionalTD3, overrides), ("qfunctional", QFunctional, {})):
         default = cls("QFPolicy", "Pendulum-v1", policy_kwargs=dict(bank_size=1000))
         settings = {**paper.hyperparams(algo), **changed}
