@@ -88,6 +88,10 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                  (*FAST, "double_q:True")),
     "fourier": ("lr1e-3_ls5k with the Fourier basis (uniform candidates and warm-up)",
                 (*FAST, policy_kwargs(basis="'fourier'"))),
+    "mixed_warmup_fourier": ("fourier, the candidates and the warm-up half uniform, half multiscale (the uniform "
+                             "coverage Hopper needs, and calm actions for Ant)",
+                             (*FAST, policy_kwargs(basis="'fourier'", sample_distribution="'mixed'"),
+                              "warmup_distribution:'mixed'")),
 }  # fmt: skip
 
 

@@ -19,10 +19,13 @@ def calm_fraction(actions: th.Tensor, radius: float) -> float:
 
 
 def expected_calm_fraction(sample_distribution: str, radius: float, action_dim: int) -> float:
-    """``P(max_i |a_i| < r)``: ``r^d`` for uniform; ``r + (r - r^d) / (d - 1)`` for ``a = s u``, ``s ~ U(0, 1)``."""
-    if sample_distribution == "uniform":
-        return radius**action_dim
-    return radius + (radius - radius**action_dim) / (action_dim - 1)
+    """
+    ``P(max_i |a_i| < r)``: ``r^d`` for uniform; ``r + (r - r^d) / (d - 1)`` for ``a = s u``, ``s ~ U(0, 1)``; the mean
+    of the two for the even mixture.
+    """
+    uniform = radius**action_dim
+    multiscale = radius + (radius - radius**action_dim) / (action_dim - 1)
+    return {"uniform": uniform, "multiscale": multiscale, "mixed": (uniform + multiscale) / 2}[sample_distribution]
 
 
 @pytest.mark.parametrize("sample_distribution", SAMPLE_DISTRIBUTIONS)
@@ -40,6 +43,18 @@ def test_draws_are_in_the_box_with_the_distribution_s_share_of_calm_actions(samp
     assert th.equal(actions, again)
 
 
+def test_the_mixture_is_half_uniform_half_multiscale_at_the_edges_too():
+    # P(max_i |a_i| > 0.9) at d = 8: 57 % uniform, about 3 % multiscale, so about 30 % for their even mixture
+    def edge_fraction(name):
+        actions = draw_actions(name, 200_000, 8, th.device("cpu"), th.Generator().manual_seed(1))
+        return (actions.abs().amax(dim=1) > 0.9).double().mean().item()
+
+    uniform, multiscale, mixed = (edge_fraction(name) for name in ("uniform", "multiscale", "mixed"))
+    assert uniform == pytest.approx(1 - 0.9**8, abs=0.005)
+    assert multiscale < 0.05
+    assert mixed == pytest.approx((uniform + multiscale) / 2, abs=0.005)
+
+
 def test_unknown_distributions_are_a_clear_error():
     assert check_sample_distribution("multiscale") == "multiscale"
     for bad in ("gaussian", None, 1):
@@ -51,35 +66,37 @@ def test_unknown_distributions_are_a_clear_error():
         QFunctionalTD3("QFPolicy", "Pendulum-v1", policy_kwargs=dict(sample_distribution="normal"))
 
 
+@pytest.mark.parametrize("distribution", ["multiscale", "mixed"])
 @pytest.mark.parametrize("use_action_bank", [True, False])
-def test_the_policy_draws_every_candidate_from_its_distribution(use_action_bank):
+def test_the_policy_draws_every_candidate_from_its_distribution(use_action_bank, distribution):
     th.manual_seed(0)
     kwargs = dict(bank_size=20_000) if use_action_bank else dict(use_action_bank=False)
     policy = QFunctionalPolicy(
-        OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), sample_distribution="multiscale", n_action_samples=5000, **kwargs
+        OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), sample_distribution=distribution, n_action_samples=5000, **kwargs
     )
-    expected = expected_calm_fraction("multiscale", 0.3, 3)  # 0.4365, against 0.027 for uniform candidates
+    expected = expected_calm_fraction(distribution, 0.3, 3)  # 0.4365 and 0.232, against 0.027 for uniform candidates
     drawn, features = policy.sample_candidates(5000)
     th.testing.assert_close(features, policy.basis(drawn))
     for actions in (drawn, policy.deterministic_candidates, *([policy.bank.actions] if use_action_bank else [])):
         assert calm_fraction(actions, 0.3) == pytest.approx(expected, abs=0.03)
-    assert policy._get_constructor_parameters()["sample_distribution"] == "multiscale"
+    assert policy._get_constructor_parameters()["sample_distribution"] == distribution
     uniform = QFunctionalPolicy(OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), n_action_samples=5000, **kwargs)
     assert uniform.sample_distribution == "uniform"
     assert calm_fraction(uniform.deterministic_candidates, 0.3) < 0.05
 
 
+@pytest.mark.parametrize("distribution", ["multiscale", "mixed"])
 @pytest.mark.parametrize("algo", [QFunctional, QFunctionalTD3])
-def test_multiscale_trains_and_round_trips(algo, tmp_path):
+def test_other_distributions_train_and_round_trip(algo, distribution, tmp_path):
     model = algo(
-        "QFPolicy", "Pendulum-v1", policy_kwargs=dict(sample_distribution="multiscale"), learning_starts=20,
-        batch_size=16, buffer_size=200, seed=0,
+        "QFPolicy", "Pendulum-v1", policy_kwargs=dict(sample_distribution=distribution), learning_starts=20,
+        batch_size=16, buffer_size=200, seed=0, warmup_distribution=distribution,
     )  # fmt: skip
     model.learn(60)
     model.save(tmp_path / "model.zip")
     loaded = algo.load(tmp_path / "model.zip", env=model.get_env())
-    assert loaded.policy.sample_distribution == "multiscale"
-    assert loaded.policy.bank is not None and loaded.policy.bank.sample_distribution == "multiscale"
+    assert loaded.policy.sample_distribution == distribution and loaded.warmup_distribution == distribution
+    assert loaded.policy.bank is not None and loaded.policy.bank.sample_distribution == distribution
     th.testing.assert_close(loaded.policy.deterministic_candidates, model.policy.deterministic_candidates)
     obs = np.zeros(3, dtype=np.float32)
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
@@ -87,8 +104,9 @@ def test_multiscale_trains_and_round_trips(algo, tmp_path):
 
 
 def test_the_soft_variant_takes_uniform_samples_only(tmp_path):
-    with pytest.raises(ValueError, match="estimated over uniform samples"):
-        QFunctional("QFPolicy", "Pendulum-v1", ent_coef=0.1, policy_kwargs=dict(sample_distribution="multiscale"))
+    for other in ("multiscale", "mixed"):
+        with pytest.raises(ValueError, match="estimated over uniform samples"):
+            QFunctional("QFPolicy", "Pendulum-v1", ent_coef=0.1, policy_kwargs=dict(sample_distribution=other))
     QFunctional("QFPolicy", "Pendulum-v1", ent_coef=0.1, policy_kwargs=dict(sample_distribution="uniform"))
     model = QFunctional("QFPolicy", "Pendulum-v1", policy_kwargs=dict(sample_distribution="multiscale"), buffer_size=100)
     model.save(tmp_path / "model.zip")

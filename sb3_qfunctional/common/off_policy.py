@@ -199,11 +199,12 @@ class BaseQFunctional(OffPolicyAlgorithm):
         renormalisation, ``policy_kwargs=dict(normalization="batch_renorm")``, normalises both with the same batch
         statistics), and are not differentiated.
     :param warmup_distribution: the distribution of the random actions of the first ``learning_starts`` steps:
-        ``"uniform"`` (SB3's) on the action space, or ``"multiscale"`` (each uniform action scaled by its own
-        factor from ``U(0, 1)``: calm actions too; ``common.action_sampling``). ``None`` (default): the class's
-        ``default_warmup_distribution`` where its ``default_policy_kwargs`` apply (``policy_kwargs`` names no
-        ``basis`` and ``ent_coef`` is ``None``), else ``"uniform"``. Exploration noise is added as in SB3.
-        Under an ``action_constraint`` the warm-up draws from the distribution restricted to the feasible set.
+        ``"uniform"`` (SB3's) on the action space, ``"multiscale"`` (each uniform action scaled by its own
+        factor from ``U(0, 1)``: calm actions too) or ``"mixed"`` (half of each; ``common.action_sampling``).
+        ``None`` (default): the class's ``default_warmup_distribution`` where its ``default_policy_kwargs`` apply
+        (``policy_kwargs`` names no ``basis`` and ``ent_coef`` is ``None``), else ``"uniform"``.
+        Exploration noise is added as in SB3. Under an ``action_constraint`` the warm-up draws from the distribution
+        restricted to the feasible set.
     :param double_q: ``False`` (default, the paper's): each next state's value is the max (or top-n mean) of the target
         networks' sampled Q. ``True``, as in double Q-learning: the online networks choose the candidates (the max or
         top-n of their mean Q) and the target networks value them (the minimum over the critics at those candidates),

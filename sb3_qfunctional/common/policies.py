@@ -259,9 +259,10 @@ class QFunctionalPolicy(BasePolicy):
         fixed set of this many candidates saved with the policy; otherwise a fresh draw (``sample_candidates``).
         Change it with ``set_n_action_samples``.
     :param sample_distribution: the candidates' distribution, for acting and for the targets: ``"uniform"``
-        (default, the paper's) on ``[-1, 1]^d``, or ``"multiscale"``, each uniform candidate scaled by its own
-        factor from ``U(0, 1)``, so that some are small in every coordinate (``common.action_sampling``). The
-        random warm-up stays uniform. The soft algorithms (``ent_coef``) take ``"uniform"`` only.
+        (default, the paper's) on ``[-1, 1]^d``; ``"multiscale"``, each uniform candidate scaled by its own
+        factor from ``U(0, 1)``, so that some are small in every coordinate; or ``"mixed"``, half of each
+        (``common.action_sampling``). The random warm-up stays uniform (the algorithm's ``warmup_distribution``).
+        The soft algorithms (``ent_coef``) take ``"uniform"`` only.
     :param acting_reduction: how acting combines the critics: ``"mean"`` (default, the paper's) maximises their mean
         Q, the Q of their mean coefficients (one GEMM); ``"min"`` maximises their element-wise minimum, as SAC's actor
         does, so that actions where the critics disagree rank lower (one GEMM per critic). The targets are
