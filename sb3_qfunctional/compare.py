@@ -408,6 +408,17 @@ def resumable_checkpoint(run: Run) -> Checkpoint | None:
     return checkpoint if resumable(checkpoint, *identities) else None
 
 
+def _libraries_changed(at_start: dict[str, str]) -> dict[str, dict[str, list[str]]]:
+    """
+    ``{"libraries_changed_during_run": {name: [at start, at end]}}`` for the libraries installed anew while the run
+    trained (the run loaded the versions of its start; the record says the disk changed under it), else ``{}``.
+    """
+    at_end = library_versions()
+    changed = {name: [version, at_end.get(name, "not installed")] for name, version in at_start.items()}
+    changed = {name: pair for name, pair in changed.items() if pair[0] != pair[1]}
+    return {"libraries_changed_during_run": changed} if changed else {}
+
+
 def _train(run: Run, resume: bool = True) -> Run:
     environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
     checkpoint = resumable_checkpoint(run) if resume else None
@@ -422,6 +433,8 @@ def _train(run: Run, resume: bool = True) -> Run:
             "wall_seconds": checkpoint.state["wall_seconds"],
         }
     mode = "w" if checkpoint is None else "a"  # a resumed run's logs go on after the killed attempt's
+    # What the training process loads: read as it starts, since an install during a long run changes what is on disk
+    libraries = library_versions()
     start = time.perf_counter()
     with open(run.folder / "stdout.txt", mode) as stdout, open(run.folder / "stderr.txt", mode) as stderr:
         if checkpoint is not None:
@@ -444,7 +457,8 @@ def _train(run: Run, resume: bool = True) -> Run:
     record = {
         "command": run.command,
         "settings": run.settings,
-        "libraries": library_versions(),  # recorded, not compared: an upgrade does not invalidate finished runs
+        "libraries": libraries,  # recorded, not compared: an upgrade does not invalidate finished runs
+        **_libraries_changed(libraries),
         "machine": run.machine,
         "monitor": run.monitor,
         "returncode": run.returncode,

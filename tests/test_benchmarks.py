@@ -235,6 +235,18 @@ def test_qfunctional_td3s_class_defaults_are_the_papers_with_the_chosen_override
             assert repr(getattr(default.policy, name)) == repr(getattr(explicit.policy, name)), (algo, name)
 
 
+def test_a_run_records_the_library_versions_of_its_start_and_any_installed_while_it_trained(tmp_path, monkeypatch):
+    from sb3_qfunctional import compare
+
+    readings = iter([{"torch": "2.13.0", "mujoco": "4.2.0"}, {"torch": "2.13.0", "mujoco": "4.1.0"}])
+    monkeypatch.setattr(compare, "library_versions", lambda: next(readings))  # one reading as it starts, one at its end
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=100, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
+    run = run_all(variants=[Variant("td3", "td3", ("learning_starts:50", "batch_size:16"))], **arguments)[0]
+    record = json.loads((run.folder / "run.json").read_text())
+    assert record["libraries"] == {"torch": "2.13.0", "mujoco": "4.2.0"}  # what the training process loaded
+    assert record["libraries_changed_during_run"] == {"mujoco": ["4.2.0", "4.1.0"]}
+
+
 def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
     arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
     variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))
@@ -243,6 +255,7 @@ def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
     record = json.loads((first.folder / "run.json").read_text())
     assert record["returncode"] == 0 and record["command"] == first.command and "yaml_entry_sha256" in record["settings"]
     assert record["libraries"]["torch"] == th.__version__ and record["libraries"]["gymnasium"] == gym.__version__
+    assert "libraries_changed_during_run" not in record
     again = run_all(variants=[variant], **arguments)[0]
     assert again.reused and again.wall_seconds == first.wall_seconds
     # a process that listed the run as pending before another one finished it: takes the record, trains nothing
