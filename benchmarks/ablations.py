@@ -98,18 +98,22 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
 #: The variant the study chose, by the rules written down before its runs (the notes of
 #: ``benchmarks/results/ablations_Hopper-v5_100k.md`` and ``ablations_Ant-v5_50k.md``).
 CHOSEN = "lr1e-3_ls5k"
-#: The variant each task's entry in the shipped ``hyperparams/qfunctional_td3.yml`` takes: the chosen one on the study's
-#: four tasks, and on each recheck task (Pendulum-v1, LunarLanderContinuous-v3) the latest choice its recheck found not
-#: worse than the paper's settings. Every other entry there keeps the paper's settings.
+#: The variant each task's entry in the shipped ``hyperparams/qfunctional_td3.yml`` takes: on the study's four tasks the
+#: chosen one, or the task's own choice under the per-task rule written on 2026-12-21 (the notes of
+#: ``ablations_Hopper-v5_100k.md``: one of ``PER_TASK_CANDIDATES``); on each recheck task (Pendulum-v1,
+#: LunarLanderContinuous-v3) the latest choice its recheck found not worse than the paper's settings. Every other entry
+#: there keeps the paper's settings.
 CHOSEN_BY_TASK = {
     "Hopper-v5": CHOSEN,
     "Walker2d-v5": CHOSEN,
     "HalfCheetah-v5": CHOSEN,
-    "Ant-v5": CHOSEN,
+    "Ant-v5": "multiscale_warmup_fourier",  # the per-task rule of 2026-12-21 (ablations_Hopper-v5_100k.md)
     "Pendulum-v1": "lr1e-3_ls5k",
     "LunarLanderContinuous-v3": "lr1e-3_ls5k",
 }
 CHOSEN_TASKS = tuple(CHOSEN_BY_TASK)
+#: The variants the per-task rule chooses among.
+PER_TASK_CANDIDATES = (CHOSEN, "fourier", "multiscale_warmup_fourier")
 #: The variant ``QFunctionalTD3``'s class defaults hold: the chosen one once both rechecks found it not worse.
 CLASS_DEFAULTS = "lr1e-3_ls5k"
 

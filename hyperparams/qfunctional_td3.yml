@@ -1,11 +1,14 @@
 # The recommended settings of this package (what `python -m sb3_qfunctional.zoo train` and the compare tool use by
 # default). Every entry is the paper's, as in hyperparams/paper/qfunctional_td3.yml, except that the Hopper-v5,
-# Walker2d-v5, HalfCheetah-v5, Ant-v5, Pendulum-v1 and LunarLanderContinuous-v3 entries take the sample-efficiency
+# Walker2d-v5, HalfCheetah-v5, Pendulum-v1 and LunarLanderContinuous-v3 entries take the sample-efficiency
 # study's choice: lr 1e-3 and 5k random warm-up steps (the variant `lr1e-3_ls5k`, chosen on Hopper-v5 seeds 100-102
 # by a rule written before its screens: benchmarks/results/ablations_Hopper-v5_100k.md; on the other three tasks it
 # ran on one HalfCheetah-v5 seed before the study's runs, benchmarks/results/mujoco_100k.md), which are also
 # QFunctionalTD3's class defaults. Pendulum-v1 and LunarLanderContinuous-v3 take it because their rechecks found it
 # no worse there (benchmarks/results/ablations_Pendulum-v1_20k.md, ablations_LunarLanderContinuous-v3_100k.md).
+# Ant-v5 takes its own choice by the study's per-task rule (written 2026-12-21, ablations_Hopper-v5_100k.md):
+# `multiscale_warmup_fourier`, that is lr1e-3_ls5k with the rank-3 Fourier basis, multiscale candidates and a
+# multiscale random warm-up (benchmarks/results/ablations_Ant-v5_100k.md).
 # The constrained tasks at the end keep the paper's settings.
 # The paper's settings (QFunctionalTD3, the TD3 analogue: two critics, the target is the mean of the top 1 % = 10 of
 # 1000 samples). Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
@@ -160,7 +163,8 @@ Ant-v5:
     - gymnasium.wrappers.ClipReward:
         min_reward: -20
         max_reward: 20
-  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
+  policy_kwargs: "dict(basis='fourier', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2, sample_distribution='multiscale')"
+  warmup_distribution: 'multiscale'
 
 Humanoid-v5:
   n_timesteps: 2000000

@@ -202,19 +202,21 @@ def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_stu
     """
     The entries of ``CHOSEN_TASKS`` (the four MuJoCo tasks, and the recheck tasks where a choice was not worse) in
     the shipped ``qfunctional_td3.yml`` are the paper's with the overrides of their ``CHOSEN_BY_TASK`` variant; every
-    other entry, the constrained tasks' included, is the paper's.
+    other entry, the constrained tasks' included, is the paper's. The overrides change settings the paper's entries
+    write out, and ``warmup_distribution``, which they leave at SB3's uniform warm-up (writing it out there would
+    change the digest of every run trained on the paper's entries).
     """
     from sb3_qfunctional.envs.restricted import CONSTRAINED_TASKS
 
     paper = yaml.safe_load(hyperparams_file("qfunctional_td3", "paper").read_text())
     shipped = yaml.safe_load(hyperparams_file("qfunctional_td3").read_text())
     assert set(ablations.CHOSEN_TASKS) <= set(shipped)
-    assert {ablations.CHOSEN_BY_TASK[task] for task in mujoco_100k.TASKS} == {ablations.CHOSEN}
+    assert {ablations.CHOSEN_BY_TASK[task] for task in mujoco_100k.TASKS} <= set(ablations.PER_TASK_CANDIDATES)
     for env_id, settings in shipped.items():
         expected = paper[CONSTRAINED_TASKS.get(env_id, env_id)]
         if env_id in ablations.CHOSEN_TASKS:
             overrides = ablations.chosen_overrides(ablations.CHOSEN_BY_TASK[env_id])
-            assert overrides and set(overrides) <= set(expected), env_id  # it changes settings the entries write out
+            assert overrides and set(overrides) <= {*expected, "warmup_distribution"}, env_id
             expected = {**expected, **overrides}
         assert settings == expected, env_id
 
