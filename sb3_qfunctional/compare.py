@@ -414,8 +414,8 @@ def _libraries_changed(at_start: dict[str, str]) -> dict[str, dict[str, list[str
     trained (the run loaded the versions of its start; the record says the disk changed under it), else ``{}``.
     """
     at_end = library_versions()
-    changed = {name: [version, at_end.get(name, "not installed")] for name, version in at_start.items()}
-    changed = {name: pair for name, pair in changed.items() if pair[0] != pair[1]}
+    changed = {name: [version, at_end.get(name, "not installed")] for name, version in at_start.items()
+               if version != at_end.get(name, "not installed")}  # fmt: skip
     return {"libraries_changed_during_run": changed} if changed else {}
 
 
@@ -451,7 +451,7 @@ def _train(run: Run, resume: bool = True) -> Run:
     if run.returncode == 0:  # the zoo's rl_model_<steps>_steps.zip snapshots: not needed once the run is done
         for snapshot in run.folder.glob("*/*/rl_model_*_steps.zip"):
             snapshot.unlink()
-    run.machine = machine_description()
+    run.machine = machine_description(libraries=libraries)  # the versions the run trained with
     if run.returncode == 0:
         run.monitor = monitor_totals(run.folder)
     record = {

@@ -35,8 +35,11 @@ def library_versions() -> dict[str, str]:
     return versions
 
 
-def machine_description(dated: bool = True) -> str:
-    """CPU model, core count, OS, Python and library versions, and (``dated``) the date, for a results file."""
+def machine_description(dated: bool = True, libraries: dict[str, str] | None = None) -> str:
+    """
+    CPU model, core count, OS, Python and library versions (``libraries``, as ``library_versions`` read them: by
+    default now), and (``dated``) the date, for a results file.
+    """
     import torch
 
     cpu = platform.processor() or platform.machine()
@@ -48,11 +51,12 @@ def machine_description(dated: bool = True) -> str:
                     break
     except OSError:
         pass
-    libraries = ", ".join(f"{name} {version}" for name, version in library_versions().items() if name != "torch")
+    versions = library_versions() if libraries is None else libraries
+    listed = ", ".join(f"{name} {version}" for name, version in versions.items() if name != "torch")
     return (
         f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}; "
         f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads), "
-        f"{libraries}" + (f"; run on {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}" if dated else "")
+        f"{listed}" + (f"; run on {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}" if dated else "")
     )
 
 

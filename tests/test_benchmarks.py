@@ -247,6 +247,7 @@ def test_a_run_records_the_library_versions_of_its_start_and_any_installed_while
     record = json.loads((run.folder / "run.json").read_text())
     assert record["libraries"] == {"torch": "2.13.0", "mujoco": "4.2.0"}  # what the training process loaded
     assert record["libraries_changed_during_run"] == {"mujoco": ["4.2.0", "4.1.0"]}
+    assert ", mujoco 4.2.0; run on " in record["machine"]  # its machine line names the same versions
 
 
 def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
