@@ -8,7 +8,8 @@
 # no worse there (benchmarks/results/ablations_Pendulum-v1_20k.md, ablations_LunarLanderContinuous-v3_100k.md).
 # Ant-v5 takes its own choice by the study's per-task rule (written 2026-12-21, ablations_Hopper-v5_100k.md):
 # `multiscale_warmup_fourier`, that is lr1e-3_ls5k with the rank-3 Fourier basis, multiscale candidates and a
-# multiscale random warm-up (benchmarks/results/ablations_Ant-v5_100k.md).
+# multiscale random warm-up (benchmarks/results/ablations_Ant-v5_100k.md). By the same rule Hopper-v5, Walker2d-v5
+# and HalfCheetah-v5 keep lr1e-3_ls5k (ablations_Walker2d-v5_100k.md, ablations_HalfCheetah-v5_100k.md).
 # The constrained tasks at the end keep the paper's settings.
 # The paper's settings (QFunctionalTD3, the TD3 analogue: two critics, the target is the mean of the top 1 % = 10 of
 # 1000 samples). Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
