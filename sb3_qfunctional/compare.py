@@ -414,8 +414,11 @@ def _libraries_changed(at_start: dict[str, str]) -> dict[str, dict[str, list[str
     trained (the run loaded the versions of its start; the record says the disk changed under it), else ``{}``.
     """
     at_end = library_versions()
-    changed = {name: [version, at_end.get(name, "not installed")] for name, version in at_start.items()
-               if version != at_end.get(name, "not installed")}  # fmt: skip
+    changed = {}
+    for name, version in at_start.items():
+        now = at_end.get(name, "not installed")
+        if now != version:
+            changed[name] = [version, now]
     return {"libraries_changed_during_run": changed} if changed else {}
 
 
