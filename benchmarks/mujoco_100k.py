@@ -57,6 +57,7 @@ from sb3_qfunctional.reporting import save_figure, write_report
 TASKS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5")
 CSV_COLUMNS = "env,algo,variant,seed,steps,final_return"
 CHOSEN = "qfunctional_td3"
+MIN_AGGREGATE_SEEDS = 2  # an IQM with its bootstrap interval needs more than one seed per task
 
 
 @dataclass(frozen=True)
@@ -98,22 +99,29 @@ def random_return(env_id: str, episodes: int = 10, seed: int = 0) -> float:
 
 def aggregate_scores(
     finals: dict[str, dict[str, np.ndarray]], baseline: str, randoms: dict[str, float]
-) -> tuple[dict[str, np.ndarray], list[str], int, list[str]]:
+) -> tuple[dict[str, np.ndarray], list[str], int, list[str], list[str]]:
     """
-    Normalised scores ``[n_seeds, n_tasks]`` per algorithm, over the tasks where every algorithm has runs, with the
-    same number of seeds on each (the smallest, the first seeds of each): ``(return - random) / (IQM of baseline -
-    random)``, the baseline's IQM taken over those same seeds (so that its own normalised IQM is 1 on each task).
-    A task where the baseline does not beat the random policy has no scale, and is left out.
+    Normalised scores ``[n_seeds, n_tasks]`` per algorithm, over the tasks where every algorithm has at least
+    ``MIN_AGGREGATE_SEEDS`` runs, with the same number of seeds on each (the smallest, the first seeds of each):
+    ``(return - random) / (IQM of baseline - random)``, the baseline's IQM taken over those same seeds (so that its
+    own normalised IQM is 1 on each task). A task where every algorithm has runs but some have fewer seeds is left
+    out rather than cutting every task down to its seed count; a task where the baseline does not beat the random
+    policy has no scale, and is left out too.
 
     :param finals: task -> algorithm label -> final returns ``[n_seeds]``, in seed order
-    :return: the scores, the tasks used, the number of seeds, and the tasks left out for want of a scale
+    :return: the scores, the tasks used, the number of seeds, the tasks left out for want of a scale, and the tasks
+        left out for want of seeds
     """
     from rliable import metrics
 
     labels = sorted({label for per_task in finals.values() for label in per_task})
     tasks = [task for task, per_task in finals.items() if all(label in per_task for label in labels)]
     if not tasks or baseline not in labels:
-        return {}, [], 0, []
+        return {}, [], 0, [], []
+    short = [task for task in tasks if min(len(finals[task][label]) for label in labels) < MIN_AGGREGATE_SEEDS]
+    tasks = [task for task in tasks if task not in short]
+    if not tasks:
+        return {}, [], 0, [], short
     n_seeds = min(len(finals[task][label]) for task in tasks for label in labels)
     scales = {task: metrics.aggregate_iqm(finals[task][baseline][:n_seeds].reshape(-1, 1)) - randoms[task] for task in tasks}
     unscaled = [task for task in tasks if not scales[task] > 0]
@@ -123,7 +131,7 @@ def aggregate_scores(
         columns = [(finals[task][label][:n_seeds] - randoms[task]) / scales[task] for task in tasks]
         if columns:
             scores[label] = np.stack(columns, axis=1)
-    return scores, tasks, n_seeds, unscaled
+    return scores, tasks, n_seeds, unscaled, short
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -193,12 +201,16 @@ def aggregate_lines(finals: dict[str, dict[str, np.ndarray]], randoms: dict[str,
     from rliable import library as rly
     from rliable import metrics
 
-    scores, tasks, n_seeds, unscaled = aggregate_scores(finals, "td3", randoms)
+    scores, tasks, n_seeds, unscaled, short = aggregate_scores(finals, "td3", randoms)
     lines = ["", "## Aggregate over tasks (random = 0, TD3's IQM = 1 on each task)", ""]
+    if short:
+        lines += [f"Left out for now: {', '.join(short)}, where some algorithm has fewer than {MIN_AGGREGATE_SEEDS} "
+                  "finished seeds.", ""]  # fmt: skip
     if unscaled:
         lines += [f"Left out: {', '.join(unscaled)}, where TD3's IQM does not beat the random policy (no scale).", ""]
-    if not scores or n_seeds < 2:
-        return [*lines, "Not enough finished runs yet: every algorithm needs at least 2 seeds on a common task."]
+    if not scores:
+        return [*lines, f"Not enough finished runs yet: every algorithm needs at least {MIN_AGGREGATE_SEEDS} seeds on "
+                "a common task."]  # fmt: skip
     point, intervals = bootstrap_iqm(scores, reps)
     lines += [f"Tasks: {', '.join(tasks)}; {n_seeds} seeds each.", "", "| algorithm | normalised IQM [95 % CI] |",
               "|---|---|"]  # fmt: skip

@@ -467,8 +467,8 @@ def test_mujoco_100k_normalises_each_task_by_random_and_td3():
         "C": {"td3": np.array([1.0, 2.0])},  # not every algorithm: left out of the aggregate
     }
     randoms = {"A": 0.0, "B": -10.0, "C": 0.0, "D": 50.0}
-    scores, tasks, n_seeds, unscaled = mujoco_100k.aggregate_scores(finals, "td3", randoms)
-    assert tasks == ["A", "B"] and n_seeds == 4 and unscaled == []
+    scores, tasks, n_seeds, unscaled, short = mujoco_100k.aggregate_scores(finals, "td3", randoms)
+    assert tasks == ["A", "B"] and n_seeds == 4 and unscaled == [] and short == []
     np.testing.assert_allclose(scores["qfunctional_td3"][:, 0], 2.0)  # 500 over TD3's IQM of 250
     np.testing.assert_allclose(scores["qfunctional_td3"][:, 1], [0.5, 0.75, 1.0, 1.5])  # from random = -10
     lines = mujoco_100k.aggregate_lines(finals, randoms, reps=200)
@@ -478,14 +478,26 @@ def test_mujoco_100k_normalises_each_task_by_random_and_td3():
 
     # more TD3 seeds than the others: TD3 is scaled on the seeds the aggregate uses, so its own score is still 1
     finals["A"]["td3"] = np.array([100.0, 200.0, 300.0, 400.0, 5000.0, 5000.0])
-    scores, _, n_seeds, _ = mujoco_100k.aggregate_scores(finals, "td3", randoms)
+    scores, _, n_seeds, _, _ = mujoco_100k.aggregate_scores(finals, "td3", randoms)
     assert n_seeds == 4
     np.testing.assert_allclose(scores["td3"][:, 0], [0.4, 0.8, 1.2, 1.6])  # over the IQM of the first 4: 250
     # a task where TD3 does not beat the random policy has no scale: left out, and the report says so
     finals["D"] = {"td3": np.full(4, 40.0), "qfunctional_td3": np.full(4, 60.0)}
-    scores, tasks, _, unscaled = mujoco_100k.aggregate_scores(finals, "td3", randoms)
+    scores, tasks, _, unscaled, _ = mujoco_100k.aggregate_scores(finals, "td3", randoms)
     assert tasks == ["A", "B"] and unscaled == ["D"] and np.isfinite(scores["qfunctional_td3"]).all()
     assert any(line.startswith("Left out: D, where TD3") for line in mujoco_100k.aggregate_lines(finals, randoms, 200))
+    # a task where some algorithm has one seed so far is left out, rather than cutting every task to one seed
+    finals["E"] = {"td3": np.array([30.0]), "qfunctional_td3": np.array([1.0, 2.0, 3.0])}
+    randoms["E"] = 0.0
+    scores, tasks, n_seeds, _, short = mujoco_100k.aggregate_scores(finals, "td3", randoms)
+    assert tasks == ["A", "B"] and n_seeds == 4 and short == ["E"] and scores["qfunctional_td3"].shape == (4, 2)
+    lines = mujoco_100k.aggregate_lines(finals, randoms, 200)
+    assert any(line.startswith("Left out for now: E, where some algorithm has fewer than 2") for line in lines)
+    assert any(line.startswith("| qfunctional_td3 > td3 |") for line in lines)
+    # with every task short there is no aggregate, and the report says why
+    only_short = {"E": finals["E"]}
+    assert mujoco_100k.aggregate_scores(only_short, "td3", randoms) == ({}, [], 0, [], ["E"])
+    assert mujoco_100k.aggregate_lines(only_short, randoms, 200)[-1].startswith("Not enough finished runs yet")
 
 
 def test_iqm_intervals_are_the_same_each_time_a_report_is_rewritten():
