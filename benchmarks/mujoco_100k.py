@@ -118,11 +118,12 @@ def aggregate_scores(
     tasks = [task for task, per_task in finals.items() if all(label in per_task for label in labels)]
     if not tasks or baseline not in labels:
         return {}, [], 0, [], []
-    short = [task for task in tasks if min(len(finals[task][label]) for label in labels) < MIN_AGGREGATE_SEEDS]
+    seeds = {task: min(len(finals[task][label]) for label in labels) for task in tasks}
+    short = [task for task in tasks if seeds[task] < MIN_AGGREGATE_SEEDS]
     tasks = [task for task in tasks if task not in short]
     if not tasks:
         return {}, [], 0, [], short
-    n_seeds = min(len(finals[task][label]) for task in tasks for label in labels)
+    n_seeds = min(seeds[task] for task in tasks)
     scales = {task: metrics.aggregate_iqm(finals[task][baseline][:n_seeds].reshape(-1, 1)) - randoms[task] for task in tasks}
     unscaled = [task for task in tasks if not scales[task] > 0]
     tasks = [task for task in tasks if task not in unscaled]
