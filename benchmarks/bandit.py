@@ -112,7 +112,7 @@ def plot(samples: dict[str, np.ndarray], temperatures: dict[str, float], edges: 
     figure.savefig(path, dpi=120)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--steps", type=int, default=3000)
@@ -125,7 +125,7 @@ def main() -> None:
     parser.add_argument("--n-samples", type=int, default=20_000, help="actions drawn from each learned policy")
     parser.add_argument("--bins", type=int, default=40)
     parser.add_argument("--output-dir", type=Path, default=Path(__file__).parent / "results")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     edges = np.linspace(-1, 1, args.bins + 1)
     rows, first_samples, first_temperatures = [], {}, {}

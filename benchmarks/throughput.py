@@ -93,7 +93,7 @@ def profile_update(model: Any, n_updates: int = 50, n_rows: int = 10) -> str:
     return "\n".join(rows)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="Hopper-v5")
     parser.add_argument(
@@ -107,6 +107,13 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=500, help="training steps before the first timed round")
     parser.add_argument("--learning-starts", type=int, default=1000)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--timing-blocks",
+        type=int,
+        default=10,
+        help="blocks of 20 updates (100 predicts) per algorithm for the per-call timings; the median block is reported",
+    )
+    parser.add_argument("--profile-updates", type=int, default=50, help="QFunctionalTD3 updates under torch.profiler")
     parser.add_argument("--output", type=Path, default=Path(__file__).parent / "results" / "throughput.md")
     parser.add_argument(
         "--compile-cache",
@@ -115,7 +122,10 @@ def main() -> None:
         help="torch.compile's cache folder (TORCHINDUCTOR_CACHE_DIR, which this sets); default: a fresh temporary "
         "one, removed at the end, so that the warm-up of compile_update includes a cold compilation",
     )
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    for flag in ("rounds", "steps", "warmup", "learning_starts", "threads", "timing_blocks", "profile_updates"):
+        if getattr(args, flag) < 1:
+            parser.error(f"--{flag.replace('_', '-')} must be at least 1, got {getattr(args, flag)}")
     th.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory(prefix="inductor-") as fresh_cache:
         os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(args.compile_cache or fresh_cache)
@@ -142,12 +152,12 @@ def measure(args: argparse.Namespace) -> None:
 
     # Where the time goes: one gradient update and one acting step, timed alone, for each configuration.
     updates: dict[str, Callable[[], Any]] = {name: functools.partial(model.train, 1, 512) for name, model in models.items()}
-    update_ms = interleaved_ms_per_call(updates, n_blocks=10, calls_per_block=20)
+    update_ms = interleaved_ms_per_call(updates, n_blocks=args.timing_blocks, calls_per_block=20)
     predicts: dict[str, Callable[[], Any]] = {
         name: functools.partial(model.predict, model.env.reset()) for name, model in models.items()
     }
-    act_ms = interleaved_ms_per_call(predicts, n_blocks=10, calls_per_block=100)
-    op_table = profile_update(models["QFunctionalTD3"]) if "QFunctionalTD3" in models else ""
+    act_ms = interleaved_ms_per_call(predicts, n_blocks=args.timing_blocks, calls_per_block=100)
+    op_table = profile_update(models["QFunctionalTD3"], args.profile_updates) if "QFunctionalTD3" in models else ""
 
     baseline = statistics.median(rates["TD3"]) if "TD3" in rates else None
     lines = [
@@ -175,14 +185,16 @@ def measure(args: argparse.Namespace) -> None:
     lines += [
         "",
         "'ms per update' is one `train(1, 512)` call, 'ms per predict' one `predict` of a single observation, timed "
-        "after the rounds: the median of 10 blocks of 20 (100) calls, the algorithms taking turns block by block. "
-        "The rest of an environment step is the simulator, the replay buffer and "
+        f"after the rounds: the median of {args.timing_blocks} blocks of 20 (100) calls, the algorithms taking turns "
+        "block by block. The rest of an environment step is the simulator, the replay buffer and "
         "SB3's collection loop. 'warm-up s' is the wall clock of the untimed warm-up (the random steps and the first "
         "training steps); with `compile_update=True` it includes torch.compile's compilation of the update "
         f"(cache: {'`' + str(args.compile_cache) + '`' if args.compile_cache else 'a fresh, empty folder'}).",
     ]
     if op_table:
-        title = "Top operators of one QFunctionalTD3 update (torch.profiler, self CPU time over 50 updates):"
+        title = (
+            f"Top operators of one QFunctionalTD3 update (torch.profiler, self CPU time over {args.profile_updates} updates):"
+        )
         lines += ["", title, "", op_table]
     args.output.parent.mkdir(parents=True, exist_ok=True)
     write_report(args.output, lines)  # keeps the report's hand-written notes

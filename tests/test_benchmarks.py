@@ -17,6 +17,7 @@ from torch import nn
 from benchmarks import (
     ablations,
     action_optimizers,
+    bandit,
     critic_diagnostics,
     edge_bias,
     mujoco_100k,
@@ -24,6 +25,7 @@ from benchmarks import (
     sampling_sweep,
     speed,
     sweeps,
+    throughput,
 )
 from sb3_qfunctional import QFunctional, QFunctionalTD3, paper, reporting
 from sb3_qfunctional.compare import (
@@ -41,6 +43,7 @@ from sb3_qfunctional.compare import (
     write_results,
     yaml_entry_digest,
 )
+from sb3_qfunctional.envs.bandit import optimal_soft_policy
 from sb3_qfunctional.zoo import hyperparams_file
 
 
@@ -658,6 +661,49 @@ def test_critic_diagnostics_counts_dead_relu_units_per_critic_and_refuses_other_
 def test_critic_diagnostics_rejects_no_episodes(tmp_path):
     with pytest.raises(SystemExit):
         critic_diagnostics.main(["--agent", "x.zip", "Pendulum-v1", "--episodes", "0"])
+
+
+def test_bandit_metric_is_near_zero_for_the_optimal_soft_policy_and_large_for_one_mode():
+    edges = np.linspace(-1, 1, 41)
+    rng = np.random.default_rng(0)
+    grid = np.linspace(-1, 1, 20_001)
+    optimal = rng.choice(grid, size=50_000, p=optimal_soft_policy(grid, 0.1))
+    measured = bandit.evaluate(optimal, 0.1, edges)
+    assert measured["tv"] < 0.03
+    assert abs(measured["near_left"] - measured["near_right"]) < 0.03
+    one_mode = bandit.evaluate(np.clip(rng.normal(0.5, 0.05, size=5000), -1, 1), 0.1, edges)
+    assert one_mode["tv"] > 0.4 and one_mode["near_left"] == 0.0 and one_mode["near_right"] > 0.99
+
+
+def test_bandit_script_trains_both_agents_and_writes_its_report(tmp_path):
+    bandit.main(["--seeds", "1", "--steps", "300", "--learning-starts", "100", "--n-samples", "500", "--bins", "10",
+                 "--output-dir", str(tmp_path)])  # fmt: skip
+    report = (tmp_path / "bandit.md").read_text()
+    assert "Command: `python -m benchmarks.bandit" in report
+    rows = [line for line in report.splitlines() if line.startswith(("| soft QFunctional |", "| SAC |"))]
+    assert len(rows) == 2
+    for row in rows:
+        tv = float(row.split("|")[4])
+        assert 0.0 <= tv <= 1.0
+    assert (tmp_path / "bandit.png").stat().st_size > 0
+
+
+def test_throughput_script_times_each_chosen_configuration_and_writes_its_report(tmp_path):
+    output = tmp_path / "throughput.md"
+    throughput.main(["--env", "Pendulum-v1", "--algos", "QFunctionalTD3", "TD3", "--rounds", "2", "--steps", "20",
+                     "--warmup", "10", "--learning-starts", "20", "--threads", str(th.get_num_threads()),
+                     "--timing-blocks", "2", "--profile-updates", "5", "--output", str(output)])  # fmt: skip
+    report = output.read_text()
+    assert report.startswith("# Throughput on Pendulum-v1")
+    rows = {line.split("|")[1].strip(): line for line in report.splitlines() if line.startswith("| QFunctionalTD3 |")
+            or line.startswith("| TD3 |")}  # fmt: skip
+    assert set(rows) == {"QFunctionalTD3", "TD3"}
+    assert rows["TD3"].split("|")[4].strip() == "1.00x"
+    assert "the median of 2 blocks" in report
+    assert "Top operators of one QFunctionalTD3 update (torch.profiler, self CPU time over 5 updates)" in report
+    for bad in (["--algos", "DDPG"], ["--timing-blocks", "0"], ["--rounds", "-1"]):
+        with pytest.raises(SystemExit):
+            throughput.main([*bad, "--output", str(output)])
 
 
 def test_edge_bias_measures_the_polynomial_bases_edge_bias_and_the_fourier_bases_flat_norm(tmp_path):
