@@ -25,7 +25,15 @@ import numpy as np
 import torch as th
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
-from sb3_qfunctional.compare import Run, Variant, add_run_arguments, apply_smoke_settings, run_counts, run_from_args
+from sb3_qfunctional.compare import (
+    Run,
+    Variant,
+    add_run_arguments,
+    apply_smoke_settings,
+    require_at_least_one,
+    run_counts,
+    run_from_args,
+)
 from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
 
 CSV_COLUMNS = "algo,seed,state,fraction_below"
@@ -111,9 +119,7 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--chunk", type=int, default=16, help="states evaluated at once")
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
-    for name in ("n_states", "n_random_actions", "chunk"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+    require_at_least_one(parser, args, ("n_states", "n_random_actions", "chunk"))
     if args.smoke:
         apply_smoke_settings(args)
         args.n_states, args.n_random_actions = 20, 100
