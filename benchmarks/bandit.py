@@ -18,8 +18,10 @@ import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 
-from sb3_qfunctional.reporting import command_line, machine_description
 from sb3_qfunctional import QFunctional
+from sb3_qfunctional.common.bases import BASES
+from sb3_qfunctional.compare import require_at_least_one
+from sb3_qfunctional.reporting import command_line, machine_description
 from sb3_qfunctional.envs.bandit import MODES, BimodalBandit, bandit_reward, optimal_soft_policy
 
 
@@ -117,7 +119,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--tau", type=float, default=0.1, help="the soft Q-functional's (fixed) temperature")
-    parser.add_argument("--basis", default="fourier")
+    parser.add_argument("--basis", default="fourier", choices=sorted(BASES))
     parser.add_argument("--rank", type=int, default=5)
     parser.add_argument("--learning-rate", type=float, default=1e-3)
     parser.add_argument("--learning-starts", type=int, default=200)
@@ -126,6 +128,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--bins", type=int, default=40)
     parser.add_argument("--output-dir", type=Path, default=Path(__file__).parent / "results")
     args = parser.parse_args(argv)
+    require_at_least_one(parser, args, ("seeds", "steps", "rank", "batch_size", "n_samples", "bins"))
+    for name in ("tau", "learning_rate"):
+        if not getattr(args, name) > 0:
+            parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    if args.learning_starts < 0:
+        parser.error(f"--learning-starts must be at least 0, got {args.learning_starts}")
 
     edges = np.linspace(-1, 1, args.bins + 1)
     rows, first_samples, first_temperatures = [], {}, {}

@@ -25,7 +25,14 @@ import numpy as np
 import torch as th
 
 from benchmarks.policy_quality import collect_states, q_paired
-from sb3_qfunctional.compare import Variant, add_run_arguments, apply_smoke_settings, run_counts, run_from_args
+from sb3_qfunctional.compare import (
+    Variant,
+    add_run_arguments,
+    apply_smoke_settings,
+    require_at_least_one,
+    run_counts,
+    run_from_args,
+)
 from sb3_qfunctional.reporting import command_line, machine_description, save_figure, write_report
 
 CSV_COLUMNS = "algo,seed,n_action_samples,episode,return,mean_selected_q,fixed_states_mean_q"
@@ -92,8 +99,9 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--fixed-states", type=int, default=1000, help="states of the fixed-state Q comparison")
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
-    if min(args.samples) < 1 or args.sweep_episodes < 1 or args.fixed_states < 1:
-        parser.error("--samples, --sweep-episodes and --fixed-states must be at least 1")
+    if min(args.samples) < 1:
+        parser.error(f"--samples must all be at least 1, got {args.samples}")
+    require_at_least_one(parser, args, ("sweep_episodes", "fixed_states"))
     if args.smoke:
         apply_smoke_settings(args)
         args.samples, args.sweep_episodes, args.fixed_states = [1, 10], 1, 50

@@ -658,9 +658,43 @@ def test_critic_diagnostics_counts_dead_relu_units_per_critic_and_refuses_other_
         critic_diagnostics.main(["--agent", str(tmp_path / "normalized.zip"), "Pendulum-v1"])
 
 
-def test_critic_diagnostics_rejects_no_episodes(tmp_path):
+def test_critic_diagnostics_rejects_no_episodes(tmp_path, capsys):
     with pytest.raises(SystemExit):
         critic_diagnostics.main(["--agent", "x.zip", "Pendulum-v1", "--episodes", "0"])
+    assert "--episodes must be at least 1, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (["--bins", "0"], "--bins must be at least 1, got 0"),
+        (["--n-samples", "-5"], "--n-samples must be at least 1, got -5"),
+        (["--tau", "0"], "--tau must be positive, got 0.0"),
+        (["--learning-rate", "-0.001"], "--learning-rate must be positive, got -0.001"),
+        (["--learning-starts", "-1"], "--learning-starts must be at least 0, got -1"),
+        (["--basis", "chebyshev"], "invalid choice: 'chebyshev'"),
+    ],
+)
+def test_bandit_rejects_out_of_range_options_before_training(bad, message, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        bandit.main([*bad, "--output-dir", str(tmp_path)])
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (["--samples", "10", "0"], "--samples must all be at least 1, got [10, 0]"),
+        (["--sweep-episodes", "0"], "--sweep-episodes must be at least 1, got 0"),
+        (["--fixed-states", "-2"], "--fixed-states must be at least 1, got -2"),
+    ],
+)
+def test_sampling_sweep_rejects_out_of_range_options_before_training(bad, message, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        sampling_sweep.main([*bad, "--smoke", "--output-dir", str(tmp_path / "out"), "--log-folder", str(tmp_path)])
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
 
 
 def test_bandit_metric_is_near_zero_for_the_optimal_soft_policy_and_large_for_one_mode():
