@@ -253,6 +253,11 @@ def test_load_refuses_the_other_target_network_setting_with_a_clear_error(saved,
         QFunctionalTD3.load(tmp_path / "model", target_network="no")
     with open(tmp_path / "model.zip", "rb") as file:  # the same value is fine, from a file object too
         assert QFunctionalTD3.load(file, target_network=saved).target_network is saved
+    with open(tmp_path / "model.zip", "rb") as file, pytest.raises(ValueError, match="the model was saved with"):
+        QFunctionalTD3.load(file, target_network=not saved)
+    (tmp_path / "broken.zip").write_text("not a zip archive")  # SB3's own error, not a target_network one
+    with pytest.raises(ValueError, match="wasn't a zip-file"):
+        QFunctionalTD3.load(tmp_path / "broken.zip", target_network=not saved)
 
 
 def test_selected_mean_chooses_by_one_estimate_and_values_by_the_other():

@@ -10,6 +10,7 @@ import io
 import math
 import pathlib
 import warnings
+import zipfile
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar, cast
 
@@ -21,7 +22,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.save_util import json_to_data, open_path
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import get_parameters_by_name, obs_as_tensor, polyak_update
 
@@ -503,11 +504,21 @@ class BaseQFunctional(OffPolicyAlgorithm):
         parameters, which a model saved without one lacks (and one saved with one would leave unused).
         """
         target_network = check_bool("target_network", target_network)
-        start = path.tell() if isinstance(path, io.BufferedIOBase) else None
-        data, _, _ = load_from_zip_file(path, load_data=True, custom_objects=custom_objects, device="cpu")
-        if isinstance(path, io.BufferedIOBase) and start is not None:
-            path.seek(start)  # SB3's load reads the same file object next
-        saved = bool(data.get("target_network", True)) if data else True
+        # Only the archive's small "data" entry is read (not the parameters, which SB3's load reads next).
+        file = open_path(path, "r", verbose=0, suffix="zip")
+        start = file.tell()
+        try:
+            with zipfile.ZipFile(file) as archive:
+                names = archive.namelist()
+                data = json_to_data(archive.read("data").decode(), custom_objects) if "data" in names else {}
+        except zipfile.BadZipFile:
+            return  # not a saved model: SB3's load raises its own error next
+        finally:
+            if file is path:
+                file.seek(start)  # SB3's load reads the same file object next
+            else:
+                file.close()
+        saved = bool(data.get("target_network", True))
         if target_network != saved:
             raise ValueError(
                 f"load(..., target_network={target_network!r}): the model was saved with target_network={saved!r}, and "
