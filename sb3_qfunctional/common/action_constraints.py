@@ -116,7 +116,9 @@ class ConstraintMask:
 
     def paired(self, actions: th.Tensor, observations: Any) -> th.Tensor:
         """
-        The feasibility of one action per state.
+        The feasibility of one action per state. The constraint's interface takes candidates shared by the states,
+        so a state-dependent constraint is evaluated on all ``B x B`` pairs and the diagonal kept: ``B^2`` mask
+        entries (65,536 for a batch of 256), against a Python loop of ``B`` calls.
 
         :param actions: ``[B, d]`` in ``[-1, 1]``
         :param observations: ``[B, ...]`` in the env's units
