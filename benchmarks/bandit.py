@@ -20,7 +20,7 @@ from stable_baselines3 import SAC
 
 from sb3_qfunctional import QFunctional
 from sb3_qfunctional.common.bases import BASES
-from sb3_qfunctional.compare import require_at_least_one
+from sb3_qfunctional.compare import require_at_least
 from sb3_qfunctional.reporting import command_line, machine_description
 from sb3_qfunctional.envs.bandit import MODES, BimodalBandit, bandit_reward, optimal_soft_policy
 
@@ -128,12 +128,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--bins", type=int, default=40)
     parser.add_argument("--output-dir", type=Path, default=Path(__file__).parent / "results")
     args = parser.parse_args(argv)
-    require_at_least_one(parser, args, ("seeds", "steps", "rank", "batch_size", "n_samples", "bins"))
+    require_at_least(parser, args, ("seeds", "steps", "rank", "batch_size", "n_samples", "bins"))
     for name in ("tau", "learning_rate"):
         if not getattr(args, name) > 0:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    if args.learning_starts < 0:
-        parser.error(f"--learning-starts must be at least 0, got {args.learning_starts}")
+    require_at_least(parser, args, ("learning_starts",), minimum=0)
 
     edges = np.linspace(-1, 1, args.bins + 1)
     rows, first_samples, first_temperatures = [], {}, {}

@@ -37,7 +37,7 @@ import torch as th
 
 from benchmarks.action_optimizers import load_agent
 from sb3_qfunctional.common.torch_layers import CPUTanh
-from sb3_qfunctional.compare import require_at_least_one
+from sb3_qfunctional.compare import require_at_least
 from sb3_qfunctional.reporting import command_line, machine_description, write_report
 
 #: |pre-activation| beyond which a tanh unit counts as saturated
@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> Path | None:
     parser.add_argument("--clip-reward", type=float, default=20.0, help="as the shipped settings' ClipReward")
     parser.add_argument("--output", type=Path, default=None)
     args = parser.parse_args(argv)
-    require_at_least_one(parser, args, ("episodes",))
+    require_at_least(parser, args, ("episodes",))
     th.set_num_threads(1)
     rows = []
     for path, env_id in args.agent:

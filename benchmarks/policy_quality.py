@@ -30,7 +30,7 @@ from sb3_qfunctional.compare import (
     Variant,
     add_run_arguments,
     apply_smoke_settings,
-    require_at_least_one,
+    require_at_least,
     run_counts,
     run_from_args,
 )
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--chunk", type=int, default=16, help="states evaluated at once")
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
     args = parser.parse_args(argv)
-    require_at_least_one(parser, args, ("n_states", "n_random_actions", "chunk"))
+    require_at_least(parser, args, ("n_states", "n_random_actions", "chunk"))
     if args.smoke:
         apply_smoke_settings(args)
         args.n_states, args.n_random_actions = 20, 100

@@ -29,7 +29,7 @@ from sb3_qfunctional.compare import (
     Variant,
     add_run_arguments,
     apply_smoke_settings,
-    require_at_least_one,
+    require_at_least,
     run_counts,
     run_from_args,
 )
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> Path:
     args = parser.parse_args(argv)
     if min(args.samples) < 1:
         parser.error(f"--samples must all be at least 1, got {args.samples}")
-    require_at_least_one(parser, args, ("sweep_episodes", "fixed_states"))
+    require_at_least(parser, args, ("sweep_episodes", "fixed_states"))
     if args.smoke:
         apply_smoke_settings(args)
         args.samples, args.sweep_episodes, args.fixed_states = [1, 10], 1, 50

@@ -21,7 +21,7 @@ import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.noise import NormalActionNoise
 
-from sb3_qfunctional.compare import require_at_least_one
+from sb3_qfunctional.compare import require_at_least
 from sb3_qfunctional.reporting import command_line, machine_description, write_report
 from sb3_qfunctional import QFunctional, QFunctionalTD3
 
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> None:
         "one, removed at the end, so that the warm-up of compile_update includes a cold compilation",
     )
     args = parser.parse_args(argv)
-    require_at_least_one(
+    require_at_least(
         parser, args, ("rounds", "steps", "warmup", "learning_starts", "threads", "timing_blocks", "profile_updates")
     )
     th.set_num_threads(args.threads)

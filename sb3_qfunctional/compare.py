@@ -727,11 +727,13 @@ def unfinished_lines(runs: Sequence[Run]) -> list[str]:
     return lines
 
 
-def require_at_least_one(parser: argparse.ArgumentParser, args: argparse.Namespace, names: tuple[str, ...]) -> None:
-    """A clear ``parser.error`` for the first of the integer options ``names`` (attribute names) that is below 1."""
+def require_at_least(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, names: tuple[str, ...], minimum: int = 1
+) -> None:
+    """A clear ``parser.error`` for the first of the integer options ``names`` (attribute names) below ``minimum``."""
     for name in names:
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+        if getattr(args, name) < minimum:
+            parser.error(f"--{name.replace('_', '-')} must be at least {minimum}, got {getattr(args, name)}")
 
 
 def add_run_arguments(parser: argparse.ArgumentParser, seeds: int, steps: int, env: str, hyperparams: str = "default") -> None:
