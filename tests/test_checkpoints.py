@@ -61,7 +61,12 @@ ENVIRONMENT = {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
 
 
 def start_and_kill_after_first_checkpoint(command: list[str], run: Path, rng: random.Random) -> int:
-    """Start the zoo run, SIGKILL it at a random moment after its first checkpoint; the checkpoint's step."""
+    """
+    Start the zoo run, SIGKILL it at a random moment after its first checkpoint; the checkpoint's step. The run is
+    frozen (SIGSTOP) before it is checked and killed: a run that has already finished training removes its
+    checkpoint while its process is still alive, so checking a running process would race with that clean-up. The
+    random delay (at most 0.4 s) is well under the 2 s its remaining steps and evaluations take on an idle 2-core AMD EPYC.
+    """
     process = subprocess.Popen(command, env=ENVIRONMENT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 300
     while find_checkpoint(run) is None:
@@ -71,11 +76,14 @@ def start_and_kill_after_first_checkpoint(command: list[str], run: Path, rng: ra
             process.kill()
             raise AssertionError("no checkpoint within 300 s")
         time.sleep(0.05)
-    time.sleep(rng.uniform(0.0, 2.0))
-    assert process.poll() is None, "the run finished before it could be killed: give it more steps"
+    time.sleep(rng.uniform(0.0, 0.4))
+    process.send_signal(signal.SIGSTOP)
+    checkpoint = find_checkpoint(run)
+    still_training = process.poll() is None and checkpoint is not None and not (run / "Pendulum-v1.zip").exists()
     process.send_signal(signal.SIGKILL)
     process.wait()
-    checkpoint = find_checkpoint(run)
+    assert still_training, "the run finished training before it could be killed: give it more steps"
+    assert find_checkpoint(run) == checkpoint  # the kill changed nothing on disk
     assert checkpoint is not None
     return checkpoint.num_timesteps
 
