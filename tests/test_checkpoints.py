@@ -64,8 +64,9 @@ def start_and_kill_after_first_checkpoint(command: list[str], run: Path, rng: ra
     """
     Start the zoo run, SIGKILL it at a random moment after its first checkpoint; the checkpoint's step. The run is
     frozen (SIGSTOP) before it is checked and killed: a run that has already finished training removes its
-    checkpoint while its process is still alive, so checking a running process would race with that clean-up. The
-    random delay (at most 0.4 s) is well under the 2 s its remaining steps and evaluations take on an idle 2-core AMD EPYC.
+    checkpoint while its process is still alive, so checking a running process would race with that clean-up.
+    The random delay (at most 0.4 s) is well under the 2 s its remaining steps and evaluations take on an idle
+    2-core AMD EPYC.
     """
     process = subprocess.Popen(command, env=ENVIRONMENT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 300
