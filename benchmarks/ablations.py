@@ -94,6 +94,9 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                                                                     activation_fn="nn.ReLU"))),
     "bang_off_bang": ("lr1e-3_ls5k, a quarter of the candidates (acting and targets) with every coordinate in "
                       "{-1, 0, 1}", (*FAST, policy_kwargs(sample_distribution="'bang_off_bang'"))),
+    "relu_layer_norm_bs256": ("relu_layer_norm with batches of 256 (half its update's cost)",
+                              (*FAST, "batch_size:256",
+                               policy_kwargs(activation_fn="nn.ReLU", normalization="'layer_norm'"))),
 }  # fmt: skip
 
 
