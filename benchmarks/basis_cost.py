@@ -10,7 +10,7 @@ thread); the table gives the fastest block's CPU milliseconds per update. Settin
 
 - QFunctionalTD3: the class defaults (the chosen settings of ``hyperparams/qfunctional_td3.yml``: batch 512, two
   [256, 256] tanh critics, 1000 bootstrap samples) with the rank-3 Legendre basis, whole or with
-  ``interaction_order`` 2 or 1;
+  ``interaction_order`` 2 or 1, at each of ``--batch-sizes`` (512, the default's, and 256, RL Zoo's);
 - TD3 and SAC: RL Zoo's tuned MuJoCo entries (``hyperparams/td3.yml``, ``sac.yml``), which keep SB3's defaults for
   everything an update costs: batch 256, [400, 300] networks for TD3 and [256, 256] for SAC, one gradient step per
   env step.
@@ -34,18 +34,25 @@ from sb3_qfunctional.compare.machine import command_line, machine_description
 from sb3_qfunctional.compare.reports import write_report
 
 TASKS = ("Walker2d-v5", "Ant-v5", "Humanoid-v5")
-#: label -> the ``interaction_order`` of the rank-3 basis (``None``: the whole basis)
-QF_BASES: dict[str, int | None] = {"QFunctionalTD3, whole basis": None, "QFunctionalTD3, order 2": 2,
-                                   "QFunctionalTD3, order 1": 1}  # fmt: skip
+#: basis label -> the ``interaction_order`` of the rank-3 basis (``None``: the whole basis)
+QF_BASES: dict[str, int | None] = {"whole basis": None, "order 2": 2, "order 1": 1}
 BASELINES = ("TD3 (RL Zoo)", "SAC (RL Zoo)")
+BATCH_SIZES = (512, 256)
 
 
-def make_model(label: str, env_id: str, learning_starts: int, seed: int) -> Any:
-    """One of the compared configurations, on the task itself."""
+def qf_label(basis: str, batch_size: int) -> str:
+    """The table's name of a QFunctionalTD3 configuration."""
+    return f"QFunctionalTD3, {basis}, batch {batch_size}"
+
+
+def make_model(label: str, env_id: str, learning_starts: int, seed: int, qf: dict[str, tuple[int | None, int]]) -> Any:
+    """One of the compared configurations, on the task itself (``qf``: label -> (interaction order, batch size))."""
     env = gym.make(env_id)
-    if label in QF_BASES:
-        policy_kwargs = dict(n_critics=2, interaction_order=QF_BASES[label])
-        return QFunctionalTD3("QFPolicy", env, learning_starts=learning_starts, policy_kwargs=policy_kwargs, seed=seed)
+    if label in qf:
+        order, batch_size = qf[label]
+        policy_kwargs = dict(n_critics=2, interaction_order=order)
+        return QFunctionalTD3("QFPolicy", env, learning_starts=learning_starts, batch_size=batch_size,
+                              policy_kwargs=policy_kwargs, seed=seed)  # fmt: skip
     algo = {"TD3 (RL Zoo)": TD3, "SAC (RL Zoo)": SAC}[label]
     return algo("MlpPolicy", env, learning_starts=learning_starts, seed=seed)
 
@@ -69,21 +76,25 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--blocks", type=int, default=3, help="interleaved blocks per configuration")
     parser.add_argument("--learning-starts", type=int, default=1000, help="random steps in the buffer before timing")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=list(BATCH_SIZES),
+                        help="QFunctionalTD3's batch sizes (TD3 and SAC keep RL Zoo's 256)")  # fmt: skip
     parser.add_argument("--output-dir", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    labels = [*QF_BASES, *BASELINES]
+    if any(size < 1 for size in args.batch_sizes):
+        parser.error(f"--batch-sizes must be positive, got {args.batch_sizes}")
+    qf = {qf_label(basis, size): (order, size) for size in args.batch_sizes for basis, order in QF_BASES.items()}
+    labels = [*qf, *BASELINES]
     rows = []
     for task in args.tasks:
-        models = {label: make_model(label, task, args.learning_starts, args.seed) for label in labels}
+        models = {label: make_model(label, task, args.learning_starts, args.seed, qf) for label in labels}
         for model in models.values():
             model.learn(args.learning_starts + 1)  # fills the buffer and compiles nothing: the first update is here
         updates = {label: _update(model, args.updates) for label, model in models.items()}
         milliseconds = fastest_ms_per_update(updates, args.blocks, args.updates)
         action_dim = int(models[labels[0]].action_space.shape[0])
         for label in labels:
-            order = QF_BASES.get(label)
-            features = count_features("legendre", action_dim, 3, order) if label in QF_BASES else None
+            features = count_features("legendre", action_dim, 3, qf[label][0]) if label in qf else None
             rows.append((task, action_dim, label, features, milliseconds[label], milliseconds["SAC (RL Zoo)"]))
     lines = [
         "# CPU time per update: bounded interaction orders against RL Zoo's TD3 and SAC",
@@ -94,9 +105,9 @@ def main(argv: list[str] | None = None) -> Path:
         "",
         f"Each configuration's fastest of {args.blocks} interleaved blocks of {args.updates} gradient steps (process "
         f"CPU time, one torch thread), after {args.learning_starts} random steps in the buffer. QFunctionalTD3: its "
-        "class defaults (batch 512, two [256, 256] tanh critics, 1000 bootstrap samples, top 10) with the rank-3 "
-        "Legendre basis; TD3 and SAC: RL Zoo's MuJoCo entries (SB3's defaults for what an update costs: batch 256, "
-        "[400, 300] and [256, 256] networks).",
+        "class defaults (two [256, 256] tanh critics, 1000 bootstrap samples, top 10; the default batch is 512) with "
+        "the rank-3 Legendre basis, at the batch sizes named; TD3 and SAC: RL Zoo's MuJoCo entries (SB3's defaults "
+        "for what an update costs: batch 256, [400, 300] and [256, 256] networks).",
         "",
         "| task | d | configuration | features | CPU ms per update | against SAC |",
         "|---|---|---|---|---|---|",

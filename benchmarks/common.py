@@ -1,9 +1,11 @@
 """
 What several benchmark scripts share, so that no script imports another: loading a trained agent, the states its
-policy visits, the Q-values of any agent's critic, the edge of the action box, and the learning-curve panels of a
-study over several tasks, against steps and against CPU-minutes.
+policy visits, the Q-values of any agent's critic, the edge of the action box, the algorithms of a study against RL
+Zoo's TD3 and SAC, the learning-curve panels of a study over several tasks, against steps and against CPU-minutes,
+and the table of returns at an equal CPU budget.
 """
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -14,8 +16,10 @@ import torch as th
 from sb3_qfunctional import QFunctional, QFunctionalTD3
 from sb3_qfunctional.compare.reports import draw_curves, save_figure
 from sb3_qfunctional.compare.runs import Run, Variant
-from sb3_qfunctional.compare.statistics import Summary
+from sb3_qfunctional.compare.statistics import Summary, iqm_with_ci
 
+#: the algorithm of a study's recommended Q-functional (its ``variant`` column: ``chosen``)
+CHOSEN = "qfunctional_td3"
 #: |coordinate| beyond which an action counts as at the edge of the box (``[-1, 1]`` units), where a polynomial's
 #: extrapolation errors are largest
 EDGE = 0.9
@@ -80,9 +84,8 @@ def plot_tasks(summaries: dict[str, Summary], path: Path) -> None:
 
 def plot_cpu_curves(curves: dict[str, dict[str, list[tuple[Any, ...]]]], path: Path, n_points: int = 200) -> None:
     """
-    Returns against the training process's CPU-minutes: one panel per task, each label in one colour throughout; the
-    mean over seeds of the return of each seed's last evaluation so far (a step curve per seed), up to the CPU time
-    every seed reached, with the range over seeds shaded. Runs whose CPU time was not recorded are left out.
+    Returns against the training process's CPU-minutes: one panel per task (``draw_cpu_curves``), each label in one
+    colour throughout.
 
     :param curves: task -> label -> one ``(seed, timesteps, cpu_seconds, returns, cpu_measured)`` per run
     """
@@ -96,19 +99,130 @@ def plot_cpu_curves(curves: dict[str, dict[str, list[tuple[Any, ...]]]], path: P
     labels = sorted({label for task in tasks for label in curves[task]})
     colors = {label: f"C{index % 10}" for index, label in enumerate(labels)}
     for axis, task in zip(axes[0], tasks, strict=True):
-        for label, every_seed in curves[task].items():
-            seeds = [seed for seed in every_seed if np.isfinite(seed[2]).all()]  # a run whose CPU time is unknown
-            if not seeds:
-                continue
-            end = min(float(cpu[-1]) for _, _, cpu, _, _ in seeds) / 60
-            start = max(float(cpu[0]) for _, _, cpu, _, _ in seeds) / 60
-            grid = np.linspace(start, end, n_points)
-            held = np.stack([returns[np.searchsorted(cpu / 60, grid, side="right") - 1]
-                             for _, _, cpu, returns, _ in seeds])  # fmt: skip
-            axis.plot(grid, held.mean(axis=0), color=colors[label], label=label)
-            axis.fill_between(grid, held.min(axis=0), held.max(axis=0), color=colors[label], alpha=0.15)
+        draw_cpu_curves(axis, curves[task], colors, n_points)
         axis.set_title(task)
-        axis.set_xlabel("CPU-minutes (training process)")
-        axis.set_ylabel("deterministic return")
-        axis.legend(fontsize=8)
     save_figure(figure, path, dpi=100)
+
+
+def draw_cpu_curves(
+    axis: Any, by_label: dict[str, list[tuple[Any, ...]]], colors: dict[str, str], n_points: int = 200
+) -> None:
+    """
+    One task's returns against CPU-minutes on ``axis``: per label, the mean over seeds of the return of each seed's
+    last evaluation so far (a step curve per seed), up to the CPU time every seed reached, with the range over seeds
+    shaded. Runs whose CPU time was not recorded are left out.
+    """
+    for label, every_seed in by_label.items():
+        seeds = [seed for seed in every_seed if np.isfinite(seed[2]).all()]  # a run whose CPU time is unknown
+        if not seeds:
+            continue
+        end = min(float(cpu[-1]) for _, _, cpu, _, _ in seeds) / 60
+        start = max(float(cpu[0]) for _, _, cpu, _, _ in seeds) / 60
+        grid = np.linspace(start, end, n_points)
+        held = np.stack([returns[np.searchsorted(cpu / 60, grid, side="right") - 1]
+                         for _, _, cpu, returns, _ in seeds])  # fmt: skip
+        axis.plot(grid, held.mean(axis=0), color=colors[label], label=label)
+        axis.fill_between(grid, held.min(axis=0), held.max(axis=0), color=colors[label], alpha=0.15)
+    axis.set_xlabel("CPU-minutes (training process)")
+    axis.set_ylabel("deterministic return")
+    axis.legend(fontsize=8)
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One algorithm of the study: its compare-tool variant and its ``variant`` column in the CSV."""
+
+    variant: Variant
+    kind: str
+
+
+def entries(with_paper: bool) -> list[Entry]:
+    """The study's algorithms; the folders are the compare tool's, so its runs are shared."""
+    table = [
+        Entry(Variant(CHOSEN, CHOSEN), "chosen"),
+        Entry(Variant("td3", "td3"), "zoo"),
+        Entry(Variant("sac", "sac"), "zoo"),
+    ]
+    if with_paper:
+        table.append(Entry(Variant("qfunctional_td3_paper", CHOSEN, hyperparams="paper"), "paper"))
+    return table
+
+
+#: task -> label -> one ``(seed, timesteps, cpu_seconds, returns, cpu_measured)`` per finished run
+CpuCurves = dict[str, dict[str, list[tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]]]]
+
+
+def cpu_curves(runs: dict[str, list[Run]]) -> CpuCurves:
+    """Each finished run's evaluations with the CPU seconds at each (``Run.evaluation_cpu_seconds``)."""
+    curves: CpuCurves = {}
+    for task, task_runs in runs.items():
+        for run in task_runs:
+            if run.finished:
+                timesteps, returns = run.evaluations(task)
+                cpu, measured = run.evaluation_cpu_seconds(task)
+                curves.setdefault(task, {}).setdefault(run.variant.label, []).append(
+                    (run.seed, timesteps, cpu, returns, measured)
+                )
+    return curves
+
+
+def return_within_budget(cpu: np.ndarray, returns: np.ndarray, budget_seconds: float) -> float:
+    """The return of the last evaluation that finished within the budget (NaN where none did)."""
+    within = np.flatnonzero(cpu <= budget_seconds)
+    return float(returns[within[-1]]) if len(within) else float("nan")
+
+
+def cpu_budget_lines(curves: CpuCurves, runs: dict[str, list[Run]], minutes: float, reps: int) -> list[str]:
+    """The table of the IQM at an equal CPU budget, per task and algorithm, with the CPU models the runs used."""
+    lines = [
+        "",
+        f"## Return at an equal CPU budget of {minutes:g} CPU-minutes",
+        "",
+        "Per seed, the last evaluation that finished within the budget (the training process's CPU time, evaluations "
+        "included); IQM over seeds with its 95 % bootstrap CI. A seed none of whose evaluations finished within it "
+        "is left out and counted.",
+        "",
+        "| task | algorithm | seeds | IQM [95 % CI] | median CPU-minutes per run | CPU time at each evaluation | CPU "
+        "models (runs) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for task, by_label in curves.items():
+        for label, seeds in by_label.items():
+            values = np.array([return_within_budget(cpu, returns, 60 * minutes) for _, _, cpu, returns, _ in seeds])
+            finished = values[np.isfinite(values)]
+            done = [run for run in runs[task] if run.finished and run.variant.label == label]
+            totals = np.array([run.cpu_seconds for run in done])
+            median = f"{np.nanmedian(totals) / 60:.1f}" if np.isfinite(totals).any() else "not recorded"
+            lines.append(
+                f"| {task} | {label} | {len(finished)}{_left_out(len(values) - len(finished))} | "
+                f"{_iqm_text(finished, label, reps)} | {median} | {_clock_text(seeds)} | {_cpu_models(done)} |"
+            )
+    return lines
+
+
+def _left_out(count: int) -> str:
+    return f" ({count} left out)" if count else ""
+
+
+def _iqm_text(values: np.ndarray, label: str, reps: int) -> str:
+    if not len(values):
+        return "no evaluation within the budget"
+    point, low, high = iqm_with_ci({label: values}, reps)[label]
+    return f"{point:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def _clock_text(seeds: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]]) -> str:
+    """How the CPU times of a row's evaluations were obtained, with the number of seeds of each kind."""
+    measured = sum(seed[4] for seed in seeds)
+    unknown = sum(not seed[4] and not np.isfinite(seed[2]).all() for seed in seeds)
+    spread = len(seeds) - measured - unknown
+    parts = [f"measured ({measured})"] if measured else []
+    parts += [f"the total spread over the steps ({spread})"] if spread else []
+    parts += [f"not recorded ({unknown})"] if unknown else []
+    return ", ".join(parts)
+
+
+def _cpu_models(runs: list[Run]) -> str:
+    """The CPU models that trained the runs, with their counts (the first field of each run's machine line)."""
+    models = [run.machine.split(",")[0] if run.machine else "not recorded" for run in runs]
+    return ", ".join(f"{model} ({models.count(model)})" for model in sorted(set(models)))

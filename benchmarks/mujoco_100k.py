@@ -43,43 +43,30 @@ spread over the steps in proportion (``cpu_measured`` 0).
 """
 
 import argparse
-from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.common import plot_cpu_curves, plot_tasks
+from benchmarks.common import (
+    CHOSEN,
+    CpuCurves,
+    Entry,
+    cpu_budget_lines,
+    cpu_curves,
+    entries,
+    plot_cpu_curves,
+    plot_tasks,
+)
 from sb3_qfunctional.compare.cli import add_run_arguments, run_from_args
 from sb3_qfunctional.compare.reports import RESULTS_HEADER, report_header, results_row, unfinished_lines, write_report
-from sb3_qfunctional.compare.runs import Run, Variant
+from sb3_qfunctional.compare.runs import Run
 from sb3_qfunctional.compare.statistics import bootstrap_iqm, iqm_with_ci, seeded_bootstrap, summarise
 
 TASKS = ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5")
 CSV_COLUMNS = "env,algo,variant,seed,steps,final_return,cpu_seconds"
 CURVES_COLUMNS = "env,algo,variant,seed,steps,cpu_seconds,return,cpu_measured"
-CHOSEN = "qfunctional_td3"
 MIN_AGGREGATE_SEEDS = 2  # an IQM with its bootstrap interval needs more than one seed per task
-
-
-@dataclass(frozen=True)
-class Entry:
-    """One algorithm of the study: its compare-tool variant and its ``variant`` column in the CSV."""
-
-    variant: Variant
-    kind: str
-
-
-def entries(with_paper: bool) -> list[Entry]:
-    """The study's algorithms; the folders are the compare tool's, so its runs are shared."""
-    table = [
-        Entry(Variant(CHOSEN, CHOSEN), "chosen"),
-        Entry(Variant("td3", "td3"), "zoo"),
-        Entry(Variant("sac", "sac"), "zoo"),
-    ]
-    if with_paper:
-        table.append(Entry(Variant("qfunctional_td3_paper", CHOSEN, hyperparams="paper"), "paper"))
-    return table
 
 
 def random_return(env_id: str, episodes: int = 10, seed: int = 0) -> float:
@@ -207,24 +194,6 @@ def main(argv: list[str] | None = None) -> Path:
     return write_report(args.output_dir / "mujoco_100k.md", lines)
 
 
-#: task -> label -> one ``(seed, timesteps, cpu_seconds, returns, cpu_measured)`` per finished run
-CpuCurves = dict[str, dict[str, list[tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]]]]
-
-
-def cpu_curves(runs: dict[str, list[Run]]) -> CpuCurves:
-    """Each finished run's evaluations with the CPU seconds at each (``Run.evaluation_cpu_seconds``)."""
-    curves: CpuCurves = {}
-    for task, task_runs in runs.items():
-        for run in task_runs:
-            if run.finished:
-                timesteps, returns = run.evaluations(task)
-                cpu, measured = run.evaluation_cpu_seconds(task)
-                curves.setdefault(task, {}).setdefault(run.variant.label, []).append(
-                    (run.seed, timesteps, cpu, returns, measured)
-                )
-    return curves
-
-
 def write_curves_csv(path: Path, curves: CpuCurves, table: dict[str, Entry]) -> None:
     """One row per evaluation: ``CURVES_COLUMNS``."""
     with open(path, "w") as csv_file:
@@ -237,68 +206,6 @@ def write_curves_csv(path: Path, curves: CpuCurves, table: dict[str, Entry]) -> 
                         csv_file.write(
                             f"{task},{entry.variant.algo},{entry.kind},{seed},{int(step)},{seconds},{value},{int(measured)}\n"
                         )
-
-
-def return_within_budget(cpu: np.ndarray, returns: np.ndarray, budget_seconds: float) -> float:
-    """The return of the last evaluation that finished within the budget (NaN where none did)."""
-    within = np.flatnonzero(cpu <= budget_seconds)
-    return float(returns[within[-1]]) if len(within) else float("nan")
-
-
-def cpu_budget_lines(curves: CpuCurves, runs: dict[str, list[Run]], minutes: float, reps: int) -> list[str]:
-    """The table of the IQM at an equal CPU budget, per task and algorithm, with the CPU models the runs used."""
-    lines = [
-        "",
-        f"## Return at an equal CPU budget of {minutes:g} CPU-minutes",
-        "",
-        "Per seed, the last evaluation that finished within the budget (the training process's CPU time, evaluations "
-        "included); IQM over seeds with its 95 % bootstrap CI. A seed none of whose evaluations finished within it "
-        "is left out and counted.",
-        "",
-        "| task | algorithm | seeds | IQM [95 % CI] | median CPU-minutes per run | CPU time at each evaluation | CPU "
-        "models (runs) |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for task, by_label in curves.items():
-        for label, seeds in by_label.items():
-            values = np.array([return_within_budget(cpu, returns, 60 * minutes) for _, _, cpu, returns, _ in seeds])
-            finished = values[np.isfinite(values)]
-            done = [run for run in runs[task] if run.finished and run.variant.label == label]
-            totals = np.array([run.cpu_seconds for run in done])
-            median = f"{np.nanmedian(totals) / 60:.1f}" if np.isfinite(totals).any() else "not recorded"
-            lines.append(
-                f"| {task} | {label} | {len(finished)}{_left_out(len(values) - len(finished))} | "
-                f"{_iqm_text(finished, label, reps)} | {median} | {_clock_text(seeds)} | {_cpu_models(done)} |"
-            )
-    return lines
-
-
-def _left_out(count: int) -> str:
-    return f" ({count} left out)" if count else ""
-
-
-def _iqm_text(values: np.ndarray, label: str, reps: int) -> str:
-    if not len(values):
-        return "no evaluation within the budget"
-    point, low, high = iqm_with_ci({label: values}, reps)[label]
-    return f"{point:.1f} [{low:.1f}, {high:.1f}]"
-
-
-def _clock_text(seeds: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]]) -> str:
-    """How the CPU times of a row's evaluations were obtained, with the number of seeds of each kind."""
-    measured = sum(seed[4] for seed in seeds)
-    unknown = sum(not seed[4] and not np.isfinite(seed[2]).all() for seed in seeds)
-    spread = len(seeds) - measured - unknown
-    parts = [f"measured ({measured})"] if measured else []
-    parts += [f"the total spread over the steps ({spread})"] if spread else []
-    parts += [f"not recorded ({unknown})"] if unknown else []
-    return ", ".join(parts)
-
-
-def _cpu_models(runs: list[Run]) -> str:
-    """The CPU models that trained the runs, with their counts (the first field of each run's machine line)."""
-    models = [run.machine.split(",")[0] if run.machine else "not recorded" for run in runs]
-    return ", ".join(f"{model} ({models.count(model)})" for model in sorted(set(models)))
 
 
 def aggregate_lines(finals: dict[str, dict[str, np.ndarray]], randoms: dict[str, float], reps: int) -> list[str]:

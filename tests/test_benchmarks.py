@@ -477,13 +477,33 @@ def test_mujoco_100k_smoke_writes_one_csv_row_per_run(tmp_path):
         mujoco_100k.main([*arguments, "--hyperparams", "paper"])
 
 
-def test_the_return_at_a_cpu_budget_is_the_last_evaluation_that_finished_within_it():
-    from benchmarks import mujoco_100k
+@pytest.mark.slow  # four compare runs; the mujoco_100k smoke covers the shared CPU-budget table in the default run
+def test_humanoid_smoke_writes_the_issue_columns_and_both_curves(tmp_path):
+    from benchmarks import humanoid
 
+    arguments = ["--smoke", "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path)]
+    text = humanoid.main([*arguments, "--with-paper", "--cpu-budget-minutes", "30"]).read_text()
+    rows = read_csv(tmp_path / "humanoid.csv")
+    assert list(rows[0]) == "env,algo,variant,seed,steps,final_return".split(",")
+    assert sorted((row["algo"], row["variant"]) for row in rows) == [
+        ("qfunctional_td3", "chosen"), ("qfunctional_td3", "paper"), ("sac", "zoo"), ("td3", "zoo")
+    ]  # fmt: skip
+    assert {row["env"] for row in rows} == {"Pendulum-v1"} and {row["steps"] for row in rows} == {"300"}
+    assert all(-2000 < float(row["final_return"]) <= 0 for row in rows)  # Pendulum's range
+    for label in ("qfunctional_td3", "td3", "sac", "qfunctional_td3_paper"):
+        assert f"| {label} | 1 |" in text  # one finished seed each in the results table
+    assert "## Return at an equal CPU budget of 30 CPU-minutes" in text and "measured (1)" in text
+    assert (tmp_path / "humanoid.png").stat().st_size > 10_000
+    for bad in (["--hyperparams", "paper"], ["--cpu-budget-minutes", "0"]):
+        with pytest.raises(SystemExit):
+            humanoid.main([*arguments, *bad])
+
+
+def test_the_return_at_a_cpu_budget_is_the_last_evaluation_that_finished_within_it():
     cpu, returns = np.array([60.0, 120.0, 180.0]), np.array([1.0, 2.0, 3.0])
-    assert mujoco_100k.return_within_budget(cpu, returns, 150.0) == 2.0
-    assert mujoco_100k.return_within_budget(cpu, returns, 180.0) == 3.0  # finished at the budget: counted
-    assert np.isnan(mujoco_100k.return_within_budget(cpu, returns, 59.0))  # none yet
+    assert common.return_within_budget(cpu, returns, 150.0) == 2.0
+    assert common.return_within_budget(cpu, returns, 180.0) == 3.0  # finished at the budget: counted
+    assert np.isnan(common.return_within_budget(cpu, returns, 59.0))  # none yet
 
 
 def test_mujoco_100k_normalises_each_task_by_random_and_td3():
@@ -784,9 +804,15 @@ def test_basis_cost_times_every_basis_and_baseline_per_update(tmp_path):
     from benchmarks import basis_cost
 
     arguments = ["--tasks", "Pendulum-v1", "--updates", "3", "--blocks", "1", "--learning-starts", "64"]
-    text = basis_cost.main([*arguments, "--output-dir", str(tmp_path)]).read_text()
+    text = basis_cost.main([*arguments, "--batch-sizes", "64", "32", "--output-dir", str(tmp_path)]).read_text()
     rows = [line for line in text.splitlines() if line.startswith("| Pendulum-v1 |")]
-    assert [row.split(" | ")[2] for row in rows] == [*basis_cost.QF_BASES, *basis_cost.BASELINES]
-    assert [row.split(" | ")[3] for row in rows] == ["4", "4", "4", "-", "-"]  # d = 1: every order keeps 1 + 3 terms
+    qf_labels = [basis_cost.qf_label(basis, size) for size in (64, 32) for basis in basis_cost.QF_BASES]
+    assert [row.split(" | ")[2] for row in rows] == [*qf_labels, *basis_cost.BASELINES]
+    assert qf_labels[0] == "QFunctionalTD3, whole basis, batch 64"
+    assert [row.split(" | ")[3] for row in rows] == ["4"] * 6 + ["-", "-"]  # d = 1: every order keeps 1 + 3 terms
     assert all(float(row.split(" | ")[4]) > 0 for row in rows) and rows[-1].endswith("| 1.00x |")
     assert "Command: `python -m benchmarks.basis_cost --tasks Pendulum-v1" in text
+    model = basis_cost.make_model(qf_labels[4], "Pendulum-v1", 64, 0, {qf_labels[4]: (2, 32)})
+    assert model.batch_size == 32 and model.policy.basis.interaction_order == 2
+    with pytest.raises(SystemExit):
+        basis_cost.main([*arguments, "--batch-sizes", "0", "--output-dir", str(tmp_path)])
