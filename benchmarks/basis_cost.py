@@ -83,6 +83,9 @@ def main(argv: list[str] | None = None) -> Path:
     th.set_num_threads(1)
     if any(size < 1 for size in args.batch_sizes):
         parser.error(f"--batch-sizes must be positive, got {args.batch_sizes}")
+    for name in ("updates", "blocks", "learning_starts"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     qf = {qf_label(basis, size): (order, size) for size in args.batch_sizes for basis, order in QF_BASES.items()}
     labels = [*qf, *BASELINES]
     rows = []

@@ -109,8 +109,10 @@ def draw_cpu_curves(
 ) -> None:
     """
     One task's returns against CPU-minutes on ``axis``: per label, the mean over seeds of the return of each seed's
-    last evaluation so far (a step curve per seed), up to the CPU time every seed reached, with the range over seeds
-    shaded. Runs whose CPU time was not recorded are left out.
+    last evaluation so far (a step curve per seed), from the CPU time of the last seed's first evaluation to the CPU
+    time every seed reached, with the range over seeds shaded. Where the seeds' CPU ranges do not overlap (runs on
+    different processors), each seed's own step curve is drawn instead. Runs whose CPU time was not recorded are left
+    out.
     """
     for label, every_seed in by_label.items():
         seeds = [seed for seed in every_seed if np.isfinite(seed[2]).all()]  # a run whose CPU time is unknown
@@ -118,6 +120,11 @@ def draw_cpu_curves(
             continue
         end = min(float(cpu[-1]) for _, _, cpu, _, _ in seeds) / 60
         start = max(float(cpu[0]) for _, _, cpu, _, _ in seeds) / 60
+        if start >= end and len(seeds) > 1:
+            for index, (_, _, cpu, returns, _) in enumerate(seeds):
+                axis.step(cpu / 60, returns, where="post", color=colors[label], alpha=0.6,
+                          label=f"{label} (each seed)" if index == 0 else None)  # fmt: skip
+            continue
         grid = np.linspace(start, end, n_points)
         held = np.stack([returns[np.searchsorted(cpu / 60, grid, side="right") - 1]
                          for _, _, cpu, returns, _ in seeds])  # fmt: skip
@@ -180,7 +187,7 @@ def cpu_budget_lines(curves: CpuCurves, runs: dict[str, list[Run]], minutes: flo
         "",
         "Per seed, the last evaluation that finished within the budget (the training process's CPU time, evaluations "
         "included); IQM over seeds with its 95 % bootstrap CI. A seed none of whose evaluations finished within it "
-        "is left out and counted.",
+        "is left out and counted, and so is a seed whose CPU time was not recorded.",
         "",
         "| task | algorithm | seeds | IQM [95 % CI] | median CPU-minutes per run | CPU time at each evaluation | CPU "
         "models (runs) |",
@@ -188,13 +195,15 @@ def cpu_budget_lines(curves: CpuCurves, runs: dict[str, list[Run]], minutes: flo
     ]
     for task, by_label in curves.items():
         for label, seeds in by_label.items():
-            values = np.array([return_within_budget(cpu, returns, 60 * minutes) for _, _, cpu, returns, _ in seeds])
+            timed = [seed for seed in seeds if np.isfinite(seed[2]).all()]  # a run whose CPU time is known
+            values = np.array([return_within_budget(cpu, returns, 60 * minutes) for _, _, cpu, returns, _ in timed])
             finished = values[np.isfinite(values)]
+            untimed = f" ({len(seeds) - len(timed)} without CPU time)" if len(timed) < len(seeds) else ""
             done = [run for run in runs[task] if run.finished and run.variant.label == label]
             totals = np.array([run.cpu_seconds for run in done])
             median = f"{np.nanmedian(totals) / 60:.1f}" if np.isfinite(totals).any() else "not recorded"
             lines.append(
-                f"| {task} | {label} | {len(finished)}{_left_out(len(values) - len(finished))} | "
+                f"| {task} | {label} | {len(finished)}{_left_out(len(values) - len(finished))}{untimed} | "
                 f"{_iqm_text(finished, label, reps)} | {median} | {_clock_text(seeds)} | {_cpu_models(done)} |"
             )
     return lines

@@ -9,8 +9,9 @@ resumable and lockable; a run killed at the end of a session resumes from its la
 added across the pieces): this package's ``hyperparams/qfunctional_td3.yml`` Humanoid-v5 entry (the recommended
 configuration for d = 17, ``variant`` ``chosen``) and the ``td3.yml`` / ``sac.yml`` Humanoid-v5 entries (RL Zoo's
 -v4 ones on the -v5 id, ``variant`` ``zoo``). ``--with-paper`` adds ``QFunctionalTD3`` with the paper's Humanoid
-settings (the whole rank-3 basis, 1140 features: ``variant`` ``paper``). Seeds 0-2 by default (``--seeds 5`` where
-the intervals overlap); deterministic evaluation every 10k steps over 10 episodes; final = last evaluation.
+settings (the whole rank-3 basis, 1140 features, batch 512: ``variant`` ``paper``). Seeds 0-2 by default
+(``--seeds 5`` where the intervals overlap); deterministic evaluation every 10k steps (``--eval-freq``) over 10
+episodes, each with a checkpoint; final = last evaluation.
 
 Reports the IQM of the final return with a 95 % stratified-bootstrap CI per algorithm (rliable), the median
 CPU-minutes per run and the IQM at an equal CPU budget (``--cpu-budget-minutes``), and learning curves against steps
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> Path:
     """Train (or reuse) every run and write the study's report; returns the markdown report's path."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_arguments(parser, seeds=3, steps=300_000, env=TASK)
-    parser.set_defaults(eval_episodes=10)
+    parser.set_defaults(eval_episodes=10, eval_freq=10_000)  # and a checkpoint at each evaluation
     parser.add_argument("--with-paper", action="store_true", help="add QFunctionalTD3 with the paper's settings")
     parser.add_argument("--only", nargs="+", default=None, metavar="LABEL", help="train only these algorithms")
     parser.add_argument("--smoke", action="store_true", help="a toy run in seconds on Pendulum-v1 (for the tests)")

@@ -142,6 +142,8 @@ def main(argv: list[str] | None = None) -> Path:
         args.tasks = ["Pendulum-v1"]
     if args.hyperparams != "default":
         parser.error("--hyperparams: the study compares the default sets (use --with-paper for the paper's settings)")
+    if not args.cpu_budget_minutes > 0:
+        parser.error(f"--cpu-budget-minutes must be positive, got {args.cpu_budget_minutes}")
     table = entries(args.with_paper)
     kinds = {entry.variant.label: entry.kind for entry in table}
     runs: dict[str, list[Run]] = {}

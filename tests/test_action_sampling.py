@@ -24,6 +24,11 @@ def calm_fraction(actions: th.Tensor, radius: float) -> float:
     return (actions.abs().max(dim=1).values < radius).float().mean().item()
 
 
+def on_levels_fraction(actions: th.Tensor) -> float:
+    """The share of the actions with every coordinate in {-1, 0, 1} (the bang-off-bang points)."""
+    return ((actions == -1) | (actions == 0) | (actions == 1)).all(dim=1).double().mean().item()
+
+
 def expected_calm_fraction(sample_distribution: str, radius: float, action_dim: int) -> float:
     """
     ``P(max_i |a_i| < r)``: ``r^d`` for uniform; ``r + (r - r^d) / (d - 1)`` for ``a = s u``, ``s ~ U(0, 1)``; the mean
@@ -111,8 +116,8 @@ def test_the_policy_draws_every_candidate_from_its_distribution(use_action_bank,
     th.testing.assert_close(features, policy.basis(drawn))
     for actions in (drawn, policy.deterministic_candidates, *([policy.bank.actions] if use_action_bank else [])):
         assert calm_fraction(actions, 0.3) == pytest.approx(expected, abs=0.03)
-        on_levels = ((actions == -1) | (actions == 0) | (actions == 1)).all(dim=1).double().mean().item()
-        assert on_levels == pytest.approx(BANG_OFF_BANG_SHARE if distribution == "bang_off_bang" else 0.0, abs=0.03)
+        on_levels = BANG_OFF_BANG_SHARE if distribution == "bang_off_bang" else 0.0
+        assert on_levels_fraction(actions) == pytest.approx(on_levels, abs=0.03)
     assert policy._get_constructor_parameters()["sample_distribution"] == distribution
     uniform = QFunctionalPolicy(OBS_SPACE, ACTION_SPACE, ConstantSchedule(1e-3), n_action_samples=5000, **kwargs)
     assert uniform.sample_distribution == "uniform"
@@ -199,6 +204,8 @@ def test_the_random_warm_up_draws_from_warmup_distribution(warmup_distribution):
     assert actions.abs().max() <= 1
     expected = expected_calm_fraction(warmup_distribution, 0.3, 8)
     assert calm_fraction(actions, 0.3) == pytest.approx(expected, abs=0.03)
+    on_levels = BANG_OFF_BANG_SHARE if warmup_distribution == "bang_off_bang" else 0.0
+    assert on_levels_fraction(actions) == pytest.approx(on_levels, abs=0.03)
     assert model.policy.sample_distribution == "uniform"  # the candidates' own distribution is a separate setting
 
 
@@ -226,6 +233,10 @@ def test_the_constrained_warm_up_draws_from_warmup_distribution_on_the_feasible_
     expected = expected_calm_fraction(warmup_distribution, 0.3, 8)
     assert calm_fraction(actions, 0.3) == pytest.approx(expected, abs=0.04)
     assert actions[:, 1:].mean(dim=0).abs().max() < 0.05  # the unconstrained joints stay centred
+    # a[0] <= 0 keeps 2 of the 3 levels of the bang-off-bang points and half of the uniform ones
+    share = BANG_OFF_BANG_SHARE * 2 / 3
+    on_levels = share / (share + (1 - BANG_OFF_BANG_SHARE) / 2) if warmup_distribution == "bang_off_bang" else 0.0
+    assert on_levels_fraction(actions) == pytest.approx(on_levels, abs=0.04)
 
 
 def test_warmup_distribution_is_checked_and_saved(tmp_path):

@@ -473,8 +473,9 @@ def test_mujoco_100k_smoke_writes_one_csv_row_per_run(tmp_path):
         assert float(own[-1]["return"]) == pytest.approx(float(row["final_return"]))
     assert "## Return at an equal CPU budget of 20 CPU-minutes" in text and "measured (1)" in text
     assert (tmp_path / "mujoco_100k_cpu.png").stat().st_size > 10_000
-    with pytest.raises(SystemExit):
-        mujoco_100k.main([*arguments, "--hyperparams", "paper"])
+    for bad in (["--hyperparams", "paper"], ["--cpu-budget-minutes", "-1"]):
+        with pytest.raises(SystemExit):
+            mujoco_100k.main([*arguments, *bad])
 
 
 @pytest.mark.slow  # four compare runs; the mujoco_100k smoke covers the shared CPU-budget table in the default run
@@ -497,6 +498,42 @@ def test_humanoid_smoke_writes_the_issue_columns_and_both_curves(tmp_path):
     for bad in (["--hyperparams", "paper"], ["--cpu-budget-minutes", "0"]):
         with pytest.raises(SystemExit):
             humanoid.main([*arguments, *bad])
+
+
+def test_cpu_curves_average_over_the_common_cpu_window_and_show_seeds_apart_where_there_is_none():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    def seed(cpu: list[float], returns: list[float]) -> tuple:
+        return 0, np.array([1, 2]), np.array(cpu), np.array(returns), True
+
+    _, axis = plt.subplots()
+    common.draw_cpu_curves(axis, {"a": [seed([60, 600], [1, 2]), seed([120, 900], [3, 4])]}, {"a": "C0"})
+    (mean,) = axis.get_lines()
+    assert mean.get_xdata()[0] == pytest.approx(2.0) and mean.get_xdata()[-1] == pytest.approx(10.0)  # 120 s to 600 s
+    # (1 + 3) / 2 and (2 + 3) / 2
+    assert mean.get_ydata()[0] == pytest.approx(2.0) and mean.get_ydata()[-1] == pytest.approx(2.5)
+    _, axis = plt.subplots()  # the slow seed's first evaluation comes after the fast one's last
+    common.draw_cpu_curves(axis, {"a": [seed([60, 600], [1, 2]), seed([720, 1500], [10, 20])]}, {"a": "C0"})
+    lines = axis.get_lines()
+    assert len(lines) == 2 and [list(line.get_xdata()) for line in lines] == [[1, 10], [12, 25]]
+    assert [list(line.get_ydata()) for line in lines] == [[1, 2], [10, 20]]  # each seed's own returns, at its own times
+    plt.close("all")
+
+
+def test_the_cpu_budget_table_counts_untimed_seeds_apart_from_late_ones():
+    from types import SimpleNamespace
+
+    def seed(cpu: list[float]) -> tuple:
+        return 0, np.array([1, 2]), np.array(cpu), np.array([1.0, 2.0]), False
+
+    curves = {"T": {"a": [seed([60.0, 120.0]), seed([61.0, 121.0]), seed([3000.0, 6000.0]), seed([np.nan, np.nan])]}}
+    runs = {"T": [SimpleNamespace(finished=True, variant=SimpleNamespace(label="a"), cpu_seconds=100.0, machine="X, 2")]}
+    lines = common.cpu_budget_lines(curves, runs, 20.0, 100)  # type: ignore[arg-type]
+    (row,) = [line for line in lines if line.startswith("| T |")]
+    assert row.startswith("| T | a | 2 (1 left out) (1 without CPU time) | 2.0 [2.0, 2.0] | 1.7 |")
 
 
 def test_the_return_at_a_cpu_budget_is_the_last_evaluation_that_finished_within_it():
@@ -814,5 +851,6 @@ def test_basis_cost_times_every_basis_and_baseline_per_update(tmp_path):
     assert "Command: `python -m benchmarks.basis_cost --tasks Pendulum-v1" in text
     model = basis_cost.make_model(qf_labels[4], "Pendulum-v1", 64, 0, {qf_labels[4]: (2, 32)})
     assert model.batch_size == 32 and model.policy.basis.interaction_order == 2
-    with pytest.raises(SystemExit):
-        basis_cost.main([*arguments, "--batch-sizes", "0", "--output-dir", str(tmp_path)])
+    for bad in (["--batch-sizes", "0"], ["--updates", "0"], ["--blocks", "0"]):
+        with pytest.raises(SystemExit):
+            basis_cost.main([*bad, "--tasks", "Pendulum-v1", "--output-dir", str(tmp_path)])

@@ -128,3 +128,22 @@ def test_a_basis_too_large_for_the_bank_names_the_interaction_order_that_fits():
     assert model.policy.basis.n_features == 3945
     with pytest.raises(ValueError, match=r"interaction_order=1 \(137 features"):  # order 2 does not fit in 1 MiB
         QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(rank=8, interaction_order=2, bank_memory_mb=1))
+
+
+def test_the_fewer_terms_hint_comes_only_where_the_basis_size_is_the_cause():
+    env = QuadraticBandit(action_dim=6)  # rank 3: 84 features, 360 bytes per bank entry
+
+    def message(**policy_kwargs: object) -> str:
+        with pytest.raises(ValueError) as error:
+            QFunctionalTD3("QFPolicy", env, policy_kwargs=policy_kwargs)
+        return str(error.value)
+
+    assert "fewer terms" not in message(bank_size=10)  # smaller than the samples drawn: no order fixes that
+    assert "fewer terms" not in message(bank_size=-1)
+    assert "fewer terms" not in message(bank_memory_mb=-1.0)
+    # 10**8 entries fit at no order (even an order-1 basis needs 100 bytes an entry): no hint that would fail again
+    assert "fewer terms" not in message(bank_size=10**8)
+    # 3 MiB: 8738 whole-basis entries, so 20000 do not fit; order 1 (19 features, 100 bytes) holds 31457 of them
+    assert "interaction_order=1 (19 features" in message(bank_size=20_000, bank_memory_mb=3)
+    model = QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(bank_size=20_000, bank_memory_mb=3, interaction_order=1))
+    assert model.policy.bank is not None and model.policy.bank.size == 20_000

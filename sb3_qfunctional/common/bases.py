@@ -233,8 +233,9 @@ class ProductBasis(ActionBasis):
 
     A term of total degree ``<= rank`` has at most ``rank`` non-constant factors, so each term is built from those
     factors alone ("slots"; a term with fewer is padded with a constant 1), not from a product over all ``d``
-    dimensions: one row gather of ``[rank * n_terms, N]`` from a ``[d * (rank + 1), N]`` table of 1-D values, then a
-    product over the slots, whatever ``d`` is (Humanoid: 3 factors per term instead of 17).
+    dimensions: one row gather of ``[n_slots * n_terms, N]`` (``n_slots = min(rank, interaction_order)``) from a
+    ``[d * (rank + 1), N]`` table of 1-D values, then a product over the slots, whatever ``d`` is (Humanoid: 3 factors
+    per term instead of 17).
     """
 
     #: the table row of each term's factor in each slot, slot-major: ``[n_slots * n_terms]``
@@ -342,7 +343,8 @@ class FourierBasis(ActionBasis):
     """
     Fourier basis (Eq. 3): ``cos(pi / L * c . a)`` and ``sin(pi / L * c . a)`` for each frequency vector ``c``,
     with ``L = 2`` the width of the scaled action space ``[-1, 1]``. Features are ordered
-    ``[cos terms..., sin terms...]``, so there are ``2 * C(rank + d, d)`` of them (the constant
+    ``[cos terms..., sin terms...]``, so there are ``2 * C(rank + d, d)`` of them (twice the kept terms with an
+    ``interaction_order``; the constant
     term's sine is identically 0 and is kept, as in the paper, so the count matches Table 1's text).
 
     :param action_dim: dimension of the action space

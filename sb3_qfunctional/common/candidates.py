@@ -26,8 +26,9 @@ counts: a share ``(r^d + r + (r - r^d) / (d - 1)) / 2`` is calm, and about 30 % 
 Why the fourth: the chance that a uniform candidate has every ``|a_i| > 0.9`` is ``0.1^d`` (1e-6 at ``d = 6``), so
 bang-bang actions are almost never candidates, to act or in the targets. Yet they suffice for locomotion (DecQN,
 Seyde et al., ICLR 2023, controls each joint with 2-3 values; Seyde et al., NeurIPS 2021, find trained Gaussian
-policies largely bang-bang). Under ``"bang_off_bang"``, a quarter of every draw is such a point, and the rest keeps
-the uniform coverage of the box.
+policies largely bang-bang). Under ``"bang_off_bang"``, a quarter of every draw has every coordinate in {-1, 0, 1}
+(of those, a share ``(2/3)^d`` are bang-bang vertices; the rest mix in zeros), and the rest keeps the uniform
+coverage of the box.
 
 The same names serve the algorithms' ``warmup_distribution``: the random actions of the first ``learning_starts``
 steps (uniform by default, as in SB3).

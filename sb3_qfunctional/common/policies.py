@@ -47,7 +47,8 @@ class CoefficientNetwork(BaseModel):
     """
     Maps observations to the basis coefficients of each critic: ``[n_critics, batch, n_features]``.
 
-    Each critic is its own MLP (like TD3's twin critics), all evaluated as one ``EnsembleMLP``; they share
+    Each critic is its own network (like TD3's twin critics), all evaluated as one ``EnsembleMLP`` (or
+    ``EnsembleResidualMLP`` with ``architecture="residual"``); they share
     one features extractor only when ``share_features_extractor`` is set.
 
     :param observation_space: Observation space

@@ -1,6 +1,7 @@
 """
 The layers of the coefficient networks: ``n_members`` independent MLPs (one per critic) evaluated as one batched
-product, with optional normalisation of their hidden layers (the critic tricks of CrossQ and DroQ).
+product, with optional normalisation of their hidden layers (the critic tricks of CrossQ and DroQ), or SimBa's
+residual networks (``EnsembleResidualMLP``, ``architecture="residual"``); ``make_coefficient_mlp`` builds either.
 
 Shapes: every layer maps ``[n_members, B, in]`` to ``[n_members, B, out]``; the members never share parameters
 or normalisation statistics.

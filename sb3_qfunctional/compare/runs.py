@@ -115,9 +115,9 @@ class Run:
     def evaluation_cpu_seconds(self, env_id: str) -> tuple[np.ndarray, bool]:
         """
         The training process's CPU seconds when each evaluation of ``evaluations`` finished, and whether they were
-        measured: from the run's clock (``zoo.checkpoints.EVALUATION_CLOCK_FILE``) where it has one for every
+        measured: from the run's clock (``zoo.evaluation_clock.EVALUATION_CLOCK_FILE``) where it has one for every
         evaluation (measured); otherwise the run's total ``cpu_seconds`` spread over the steps in proportion (a run
-        archived before the clock existed, or trained without checkpoints), not measured.
+        archived before the clock existed), not measured.
         """
         timesteps, _ = self.evaluations(env_id)
         folder = self.archive if self.archived and self.archive is not None else self._zoo_folder(env_id)

@@ -12,10 +12,11 @@ the monitor files hold each evaluation and episode once, on one clock. Otherwise
 one and its checkpoint are left alone. A run that finishes removes its checkpoint.
 
 Not restored: the episode in progress at the checkpoint (the env is reset), the env's own random state, and the
-``best_model.zip`` of an evaluation made after the checkpoint by the killed attempt (it stays on disk).
-Every run, with or without ``--save-freq``, writes the CPU time at each evaluation (``zoo.evaluation_clock``). TensorBoard
+``best_model.zip`` of an evaluation made after the checkpoint by the killed attempt (it stays on disk). TensorBoard
 logs of the steps between the checkpoint and the kill are written again by the resumed run. Runs with ``--uuid``,
 ``-i``/``--trained-agent``, ``--optimize`` or ARS do not resume.
+
+Every run, with or without ``--save-freq``, writes the CPU time at each evaluation (``zoo.evaluation_clock``).
 """
 
 import json
