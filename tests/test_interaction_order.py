@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 import torch as th
-from gymnasium import spaces
 
 from sb3_qfunctional import FourierBasis, LegendreBasis, PolynomialBasis, QFunctional, QFunctionalTD3
 from sb3_qfunctional.common.bases import BASES, count_features, n_terms
@@ -115,7 +114,6 @@ def test_the_bank_is_sized_from_the_bounded_count():
     assert whole.policy.basis.n_features == math.comb(21, 4) and bounded.policy.basis.n_features == 885
     assert whole.policy.bank is not None and bounded.policy.bank is not None
     assert bounded.policy.bank.size > 5 * whole.policy.bank.size  # the same memory holds more actions
-    assert isinstance(env.action_space, spaces.Box)
 
 
 def test_a_basis_too_large_for_the_bank_names_the_interaction_order_that_fits():

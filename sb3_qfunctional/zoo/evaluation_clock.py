@@ -4,8 +4,9 @@ run's folder as ``evaluation_cpu_seconds.json`` (``EVALUATION_CLOCK_FILE``): ``{
 [...]}``, one entry per evaluation of ``evaluations.npz``.
 
 CPU time counts from the process's start (imports and env creation included, as the compare tool's total of the
-process does), plus the CPU time of a resumed run's earlier attempts up to their last checkpoint (the work an attempt
-did after it is done again, and counted once). The checkpoints (``zoo.checkpoints``) save the clock of the
+process does; the CPU time of env subprocesses, with ``--vec-env subproc``, is in the compare tool's total only),
+plus the CPU time of a resumed run's earlier attempts up to their last checkpoint (the work an attempt did after it
+is done again, and counted once). The checkpoints (``zoo.checkpoints``) save the clock of the
 evaluations they hold, and ``restore`` brings it back. The compare tool archives the file with the evaluations, for
 returns against CPU time (``compare.runs.Run.evaluation_cpu_seconds``).
 """
