@@ -97,6 +97,10 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
     "relu_layer_norm_bs256": ("relu_layer_norm with batches of 256 (half its update's cost)",
                               (*FAST, "batch_size:256",
                                policy_kwargs(activation_fn="nn.ReLU", normalization="'layer_norm'"))),
+    "relu_layer_norm_bs256_gradient": ("relu_layer_norm_bs256, the action taken refined by gradient ascent",
+                                       (*FAST, "batch_size:256",
+                                        policy_kwargs(activation_fn="nn.ReLU", normalization="'layer_norm'"),
+                                        "action_optimizer:'gradient'")),
 }  # fmt: skip
 
 
