@@ -7,7 +7,7 @@ from gymnasium import spaces
 from stable_baselines3.common.utils import ConstantSchedule
 
 from sb3_qfunctional import FourierBasis, LegendreBasis, QFunctionalPolicy, QFunctionalTD3
-from sb3_qfunctional.common.candidates import MAX_BANK_SIZE, ActionBank, resolve_bank_size
+from sb3_qfunctional.common.candidates import MAX_BANK_SIZE, ActionBank, BankTooLargeError, resolve_bank_size
 from sb3_qfunctional.common.torch_layers import EnsembleLinear, EnsembleMLP
 from tests.envs import QuadraticBandit
 
@@ -158,6 +158,17 @@ def test_bank_is_sized_by_the_memory_budget():
         size(17, 1140, 0, 256)
     with pytest.raises(ValueError, match="bank_size=500 is smaller than the 1000 samples"):
         size(17, 1140, 500, 256)
+    # only the requests a smaller basis could meet are a BankTooLargeError, with the number of actions they need
+    with pytest.raises(BankTooLargeError) as too_large:
+        size(17, 1140, 100_000, 256)
+    assert too_large.value.needed == 100_000
+    with pytest.raises(BankTooLargeError) as too_small_budget:
+        size(17, 1140, None, 1)
+    assert too_small_budget.value.needed == 1000
+    for request in ((None, 0), (0, 256), (500, 256), (500, 1)):  # a bad budget or bank_size: no basis fixes these
+        with pytest.raises(ValueError) as other:
+            size(17, 1140, *request)
+        assert not isinstance(other.value, BankTooLargeError)
 
 
 def test_too_large_a_basis_for_the_budget_fails_before_allocating():

@@ -114,6 +114,17 @@ def bank_entries_that_fit(action_dim: int, n_features: int, bank_memory_mb: floa
     return int(bank_memory_mb * 2**20 // bytes_per_bank_entry(action_dim, n_features))
 
 
+class BankTooLargeError(ValueError):
+    """
+    The bank cannot hold ``needed`` actions (a valid request: at least the samples drawn at once) with the basis's
+    features within its memory budget: a smaller basis could fix it.
+    """
+
+    def __init__(self, message: str, needed: int):
+        super().__init__(message)
+        self.needed = needed
+
+
 def resolve_bank_size(
     action_dim: int, n_features: int, basis_name: str, bank_size: int | None, bank_memory_mb: float, min_size: int
 ) -> int:
@@ -129,6 +140,8 @@ def resolve_bank_size(
     :param bank_memory_mb: memory budget in MiB
     :param min_size: the bank must hold at least this many actions (the largest number of candidates drawn at once)
     :return: the bank size
+    :raises BankTooLargeError: where the basis's features keep a valid request from fitting the budget (a
+        ``ValueError`` for every other bad request)
     """
     bank_memory_mb = check_finite_number("bank_memory_mb", bank_memory_mb, minimum=0.0, strictly=True)
     entry = bytes_per_bank_entry(action_dim, n_features)
@@ -138,19 +151,22 @@ def resolve_bank_size(
     else:
         bank_size = check_positive_int("bank_size (or None)", bank_size)
         if bank_size > fits:
-            raise ValueError(
+            message = (
                 f"A bank of {bank_size} actions with {n_features} features each needs "
                 f"{bank_size * entry / 2**20:.1f} MiB, more than bank_memory_mb={bank_memory_mb}: "
                 "lower bank_size or raise bank_memory_mb"
             )
+            # a bank_size below the samples drawn at once is wrong whatever the basis: no smaller basis fixes it
+            raise BankTooLargeError(message, bank_size) if bank_size >= min_size else ValueError(message)
         size = bank_size
     if size < min_size and bank_size is not None:
         raise ValueError(f"bank_size={bank_size} is smaller than the {min_size} samples drawn at once")
     if size < min_size:
-        raise ValueError(
+        raise BankTooLargeError(
             f"The action bank must hold at least {min_size} actions (the number of samples drawn at once), but "
             f"{basis_name} has {n_features} features per action and only "
-            f"{fits} fit in bank_memory_mb={bank_memory_mb} MiB: raise bank_memory_mb, lower the rank, or draw fewer samples"
+            f"{fits} fit in bank_memory_mb={bank_memory_mb} MiB: raise bank_memory_mb, lower the rank, or draw fewer samples",
+            min_size,
         )
     return size
 

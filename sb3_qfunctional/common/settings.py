@@ -20,6 +20,7 @@ from sb3_qfunctional.common.action_optimizers import make_action_optimizer
 from sb3_qfunctional.common.bases import ActionBasis, basis_class, count_features, make_basis
 from sb3_qfunctional.common.candidates import (
     DEFAULT_BANK_MEMORY_MB,
+    BankTooLargeError,
     bank_entries_that_fit,
     check_sample_distribution,
     resolve_bank_size,
@@ -295,40 +296,23 @@ def bank_size_for(
         return None
     try:
         return resolve_bank_size(action_dim, n_features, basis_name, bank_size, bank_memory_mb, min_size)
-    except ValueError as error:
-        hint = _bounded_basis_that_fits(basis, action_dim, rank, interaction_order, bank_memory_mb, bank_size, min_size)
+    except BankTooLargeError as error:
+        hint = _bounded_basis_that_fits(basis, action_dim, rank, interaction_order, bank_memory_mb, error.needed)
         if hint is None:
             raise
         raise ValueError(f"{error}; or keep fewer terms: {hint}") from None
 
 
 def _bounded_basis_that_fits(
-    basis: Any,
-    action_dim: int,
-    rank: int,
-    interaction_order: int | None,
-    bank_memory_mb: Any,
-    bank_size: Any,
-    min_size: int,
+    basis: Any, action_dim: int, rank: int, interaction_order: int | None, bank_memory_mb: float, needed: int
 ) -> str | None:
     """
-    Where the basis's size is what keeps the bank from fitting its budget, the largest ``interaction_order`` below the
-    given one whose bank fits, as a keyword; ``None`` where the error lies elsewhere (the budget itself, a
-    ``bank_size`` that is not a valid size of at least ``min_size``, a basis instance) or no order fits.
+    For a bank of ``needed`` actions that does not fit its (valid) budget with the basis's features
+    (``BankTooLargeError``), the largest ``interaction_order`` below the given one whose bank fits, as a keyword;
+    ``None`` for a basis instance, or where no order fits.
     """
-    valid_budget = isinstance(bank_memory_mb, int | float) and not isinstance(bank_memory_mb, bool)
-    if not valid_budget or not math.isfinite(bank_memory_mb) or bank_memory_mb <= 0:
-        return None  # the error was the budget itself
-    if bank_size is None:
-        needed = min_size
-    elif isinstance(bank_size, int | np.integer) and not isinstance(bank_size, bool) and bank_size >= min_size:
-        needed = int(bank_size)
-    else:
-        return None  # the error was bank_size itself
     if isinstance(basis, ActionBasis) or bank_entries_that_fit(action_dim, 0, bank_memory_mb) < needed:
         return None
-    if bank_entries_that_fit(action_dim, count_features(basis, action_dim, rank, interaction_order), bank_memory_mb) >= needed:
-        return None  # the basis fits: the error is not its size
     for order in range(min(rank, action_dim, interaction_order or rank) - 1, 0, -1):
         n_features = count_features(basis, action_dim, rank, order)
         if bank_entries_that_fit(action_dim, n_features, bank_memory_mb) >= needed:
