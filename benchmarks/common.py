@@ -5,6 +5,7 @@ Zoo's TD3 and SAC, the learning-curve panels of a study over several tasks, agai
 and the table of returns at an equal CPU budget.
 """
 
+import argparse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ import numpy as np
 import torch as th
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
+from sb3_qfunctional.compare.cli import apply_smoke_settings
 from sb3_qfunctional.compare.reports import draw_curves, save_figure
 from sb3_qfunctional.compare.runs import Run, Variant
 from sb3_qfunctional.compare.statistics import Summary, iqm_with_ci
@@ -133,6 +135,25 @@ def draw_cpu_curves(
     axis.set_xlabel("CPU-minutes (training process)")
     axis.set_ylabel("deterministic return")
     axis.legend(fontsize=8)
+
+
+def add_study_arguments(parser: argparse.ArgumentParser, cpu_budget_minutes: float) -> None:
+    """The options of a study against RL Zoo's TD3 and SAC (``entries``), beside the compare tool's run options."""
+    parser.add_argument("--with-paper", action="store_true", help="add QFunctionalTD3 with the paper's settings")
+    parser.add_argument("--only", nargs="+", default=None, metavar="LABEL", help="train only these algorithms")
+    parser.add_argument("--smoke", action="store_true", help="a toy run in seconds on Pendulum-v1 (for the tests)")
+    parser.add_argument("--cpu-budget-minutes", type=float, default=cpu_budget_minutes,
+                        help="the equal CPU budget of the report")  # fmt: skip
+
+
+def check_study_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Apply ``--smoke``'s toy settings, and reject what a study cannot compare (``parser.error``)."""
+    if args.smoke:
+        apply_smoke_settings(args)
+    if args.hyperparams != "default":
+        parser.error("--hyperparams: the study compares the default sets (use --with-paper for the paper's settings)")
+    if not args.cpu_budget_minutes > 0:
+        parser.error(f"--cpu-budget-minutes must be positive, got {args.cpu_budget_minutes}")
 
 
 @dataclass(frozen=True)

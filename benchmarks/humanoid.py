@@ -27,7 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import cpu_budget_lines, cpu_curves, draw_cpu_curves, entries
+from benchmarks.common import (
+    add_study_arguments,
+    check_study_arguments,
+    cpu_budget_lines,
+    cpu_curves,
+    draw_cpu_curves,
+    entries,
+)
 from sb3_qfunctional.compare.cli import add_run_arguments, run_from_args
 from sb3_qfunctional.compare.reports import (
     RESULTS_HEADER,
@@ -49,19 +56,9 @@ def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_arguments(parser, seeds=3, steps=300_000, env=TASK)
     parser.set_defaults(eval_episodes=10, eval_freq=10_000)  # and a checkpoint at each evaluation
-    parser.add_argument("--with-paper", action="store_true", help="add QFunctionalTD3 with the paper's settings")
-    parser.add_argument("--only", nargs="+", default=None, metavar="LABEL", help="train only these algorithms")
-    parser.add_argument("--smoke", action="store_true", help="a toy run in seconds on Pendulum-v1 (for the tests)")
-    parser.add_argument("--cpu-budget-minutes", type=float, default=60.0, help="the equal CPU budget of the report")
+    add_study_arguments(parser, cpu_budget_minutes=60.0)
     args = parser.parse_args(argv)
-    if args.smoke:
-        from sb3_qfunctional.compare.cli import apply_smoke_settings
-
-        apply_smoke_settings(args)
-    if args.hyperparams != "default":
-        parser.error("--hyperparams: the study compares the default sets (use --with-paper for the paper's settings)")
-    if not args.cpu_budget_minutes > 0:
-        parser.error(f"--cpu-budget-minutes must be positive, got {args.cpu_budget_minutes}")
+    check_study_arguments(parser, args)
     table = entries(args.with_paper)
     kinds = {entry.variant.label: entry.kind for entry in table}
     runs = run_from_args(args, [entry.variant for entry in table], only=args.only)

@@ -52,6 +52,8 @@ from benchmarks.common import (
     CHOSEN,
     CpuCurves,
     Entry,
+    add_study_arguments,
+    check_study_arguments,
     cpu_budget_lines,
     cpu_curves,
     entries,
@@ -130,20 +132,11 @@ def main(argv: list[str] | None = None) -> Path:
     add_run_arguments(parser, seeds=5, steps=100_000, env="Hopper-v5")
     parser.set_defaults(eval_episodes=10)
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
-    parser.add_argument("--with-paper", action="store_true", help="add QFunctionalTD3 with the paper's settings")
-    parser.add_argument("--only", nargs="+", default=None, metavar="LABEL", help="train only these algorithms")
-    parser.add_argument("--smoke", action="store_true", help="a toy run in seconds (for the tests)")
-    parser.add_argument("--cpu-budget-minutes", type=float, default=20.0, help="the equal CPU budget of the report")
+    add_study_arguments(parser, cpu_budget_minutes=20.0)
     args = parser.parse_args(argv)
+    check_study_arguments(parser, args)
     if args.smoke:
-        from sb3_qfunctional.compare.cli import apply_smoke_settings
-
-        apply_smoke_settings(args)
-        args.tasks = ["Pendulum-v1"]
-    if args.hyperparams != "default":
-        parser.error("--hyperparams: the study compares the default sets (use --with-paper for the paper's settings)")
-    if not args.cpu_budget_minutes > 0:
-        parser.error(f"--cpu-budget-minutes must be positive, got {args.cpu_budget_minutes}")
+        args.tasks = [args.env]  # the toy task
     table = entries(args.with_paper)
     kinds = {entry.variant.label: entry.kind for entry in table}
     runs: dict[str, list[Run]] = {}
