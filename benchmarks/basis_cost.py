@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> Path:
         models = {label: make_model(label, task, args.learning_starts, args.seed, qf) for label in labels}
         for model in models.values():
             model.learn(args.learning_starts + 1)  # fills the buffer and compiles nothing: the first update is here
-        updates = {label: _update(model, args.updates) for label, model in models.items()}
+        updates = {label: train_block(model, args.updates) for label, model in models.items()}
         milliseconds = fastest_ms_per_update(updates, args.blocks, args.updates)
         action_dim = int(models[labels[0]].action_space.shape[0])
         for label in labels:
@@ -123,7 +123,8 @@ def main(argv: list[str] | None = None) -> Path:
     return write_report(args.output_dir / "basis_cost.md", lines)
 
 
-def _update(model: Any, n_updates: int) -> Callable[[], Any]:
+def train_block(model: Any, n_updates: int) -> Callable[[], Any]:
+    """A call that runs ``n_updates`` of ``model``'s gradient steps at its own batch size."""
     return lambda: model.train(gradient_steps=n_updates, batch_size=model.batch_size)
 
 

@@ -854,3 +854,28 @@ def test_basis_cost_times_every_basis_and_baseline_per_update(tmp_path):
     for bad in (["--batch-sizes", "0"], ["--updates", "0"], ["--blocks", "0"]):
         with pytest.raises(SystemExit):
             basis_cost.main([*bad, "--tasks", "Pendulum-v1", "--output-dir", str(tmp_path)])
+
+
+def test_update_profile_splits_each_update_and_checks_its_grouping(tmp_path):
+    from benchmarks import update_profile
+
+    arguments = ["--tasks", "Pendulum-v1", "--updates", "2", "--blocks", "1", "--learning-starts", "64"]
+    text = update_profile.main([*arguments, "--output-dir", str(tmp_path)]).read_text()
+    rows = [line.split(" | ") for line in text.splitlines() if line.startswith("| Pendulum-v1 |")]
+    assert [row[1] for row in rows] == [*update_profile.QF_CONFIGURATIONS, update_profile.SAC_LABEL]
+    for row in rows:
+        assert float(row[2]) > 0
+        assert abs(sum(float(cell.strip(" |%")) for cell in row[3:]) - 100) <= len(row[3:])  # whole percents
+    assert rows[-1][4] == "0 %" and rows[-1][5] == "0 %"  # SAC: no bootstrap GEMM, no top-n selection
+    model = update_profile.make_model("QF ReLU+LayerNorm, order 1, batch 256", "Pendulum-v1", 64, 0)
+    assert (model.batch_size, model.policy.normalization, model.policy.basis.interaction_order) == (256, "layer_norm", 1)
+    model.learn(65)
+    times, counts = update_profile.operator_times(model, 2)
+    update_profile.check_grouping("QF", counts, 2)  # one aten::mm per update: the bootstrap GEMM
+    shares = update_profile.split(times, is_sac=False)
+    assert shares["bootstrap GEMM"] > 0 and shares["networks"] > 0
+    with pytest.raises(RuntimeError, match="not one per update"):
+        update_profile.check_grouping("QF", {**counts, "aten::mm": 3}, 2)
+    for bad in (["--updates", "0"], ["--blocks", "0"], ["--top-operators", "0"]):
+        with pytest.raises(SystemExit):
+            update_profile.main([*bad, "--tasks", "Pendulum-v1", "--output-dir", str(tmp_path)])
