@@ -19,8 +19,6 @@ Writes ``basis_cost.md`` to ``--output-dir`` (``benchmarks/results``).
 """
 
 import argparse
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +26,7 @@ import gymnasium as gym
 import torch as th
 from stable_baselines3 import SAC, TD3
 
+from benchmarks.common import fastest_ms_per_update, train_block
 from sb3_qfunctional import QFunctionalTD3
 from sb3_qfunctional.common.bases import count_features
 from sb3_qfunctional.compare.machine import command_line, machine_description
@@ -55,17 +54,6 @@ def make_model(label: str, env_id: str, learning_starts: int, seed: int, qf: dic
                               policy_kwargs=policy_kwargs, seed=seed)  # fmt: skip
     algo = {"TD3 (RL Zoo)": TD3, "SAC (RL Zoo)": SAC}[label]
     return algo("MlpPolicy", env, learning_starts=learning_starts, seed=seed)
-
-
-def fastest_ms_per_update(updates: dict[str, Callable[[], Any]], n_blocks: int, n_updates: int) -> dict[str, float]:
-    """CPU milliseconds per update of each, the fastest of ``n_blocks`` interleaved blocks of ``n_updates``."""
-    best = dict.fromkeys(updates, float("inf"))
-    for _ in range(n_blocks):
-        for label, update in updates.items():
-            start = time.process_time()
-            update()
-            best[label] = min(best[label], (time.process_time() - start) * 1000 / n_updates)
-    return best
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -121,11 +109,6 @@ def main(argv: list[str] | None = None) -> Path:
     ]
     args.output_dir.mkdir(parents=True, exist_ok=True)
     return write_report(args.output_dir / "basis_cost.md", lines)
-
-
-def train_block(model: Any, n_updates: int) -> Callable[[], Any]:
-    """A call that runs ``n_updates`` of ``model``'s gradient steps at its own batch size."""
-    return lambda: model.train(gradient_steps=n_updates, batch_size=model.batch_size)
 
 
 if __name__ == "__main__":

@@ -2,10 +2,12 @@
 What several benchmark scripts share, so that no script imports another: loading a trained agent, the states its
 policy visits, the Q-values of any agent's critic, the edge of the action box, the algorithms of a study against RL
 Zoo's TD3 and SAC, the learning-curve panels of a study over several tasks, against steps and against CPU-minutes,
-and the table of returns at an equal CPU budget.
+and the table of returns at an equal CPU budget, and the CPU time of a block of gradient updates.
 """
 
 import argparse
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -256,3 +258,19 @@ def _cpu_models(runs: list[Run]) -> str:
     """The CPU models that trained the runs, with their counts (the first field of each run's machine line)."""
     models = [run.machine.split(",")[0] if run.machine else "not recorded" for run in runs]
     return ", ".join(f"{model} ({models.count(model)})" for model in sorted(set(models)))
+
+
+def fastest_ms_per_update(updates: dict[str, Callable[[], Any]], n_blocks: int, n_updates: int) -> dict[str, float]:
+    """CPU milliseconds per update of each, the fastest of ``n_blocks`` interleaved blocks of ``n_updates``."""
+    best = dict.fromkeys(updates, float("inf"))
+    for _ in range(n_blocks):
+        for label, update in updates.items():
+            start = time.process_time()
+            update()
+            best[label] = min(best[label], (time.process_time() - start) * 1000 / n_updates)
+    return best
+
+
+def train_block(model: Any, n_updates: int) -> Callable[[], Any]:
+    """A call that runs ``n_updates`` of ``model``'s gradient steps at its own batch size."""
+    return lambda: model.train(gradient_steps=n_updates, batch_size=model.batch_size)

@@ -33,7 +33,7 @@ from stable_baselines3 import SAC
 from torch import nn
 from torch.profiler import ProfilerActivity, profile
 
-from benchmarks.basis_cost import fastest_ms_per_update, train_block
+from benchmarks.common import fastest_ms_per_update, train_block
 from sb3_qfunctional import QFunctionalTD3
 from sb3_qfunctional.compare.machine import command_line, machine_description
 from sb3_qfunctional.compare.reports import write_report
