@@ -26,7 +26,7 @@ import gymnasium as gym
 import torch as th
 from stable_baselines3 import SAC, TD3
 
-from benchmarks.common import fastest_ms_per_update, train_block
+from benchmarks.common import fastest_ms_per_update
 from sb3_qfunctional import QFunctionalTD3
 from sb3_qfunctional.common.bases import count_features
 from sb3_qfunctional.compare.machine import command_line, machine_description
@@ -79,10 +79,7 @@ def main(argv: list[str] | None = None) -> Path:
     rows = []
     for task in args.tasks:
         models = {label: make_model(label, task, args.learning_starts, args.seed, qf) for label in labels}
-        for model in models.values():
-            model.learn(args.learning_starts + 1)  # fills the buffer and compiles nothing: the first update is here
-        updates = {label: train_block(model, args.updates) for label, model in models.items()}
-        milliseconds = fastest_ms_per_update(updates, args.blocks, args.updates)
+        milliseconds = fastest_ms_per_update(models, args.learning_starts, args.blocks, args.updates)
         action_dim = int(models[labels[0]].action_space.shape[0])
         for label in labels:
             features = count_features("legendre", action_dim, 3, qf[label][0]) if label in qf else None

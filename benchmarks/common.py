@@ -260,8 +260,14 @@ def _cpu_models(runs: list[Run]) -> str:
     return ", ".join(f"{model} ({models.count(model)})" for model in sorted(set(models)))
 
 
-def fastest_ms_per_update(updates: dict[str, Callable[[], Any]], n_blocks: int, n_updates: int) -> dict[str, float]:
-    """CPU milliseconds per update of each, the fastest of ``n_blocks`` interleaved blocks of ``n_updates``."""
+def fastest_ms_per_update(models: dict[str, Any], learning_starts: int, n_blocks: int, n_updates: int) -> dict[str, float]:
+    """
+    CPU milliseconds per gradient update of each model, the fastest of ``n_blocks`` interleaved blocks of
+    ``n_updates``, after ``learning_starts + 1`` steps of ``learn`` have filled its buffer (the first update is there).
+    """
+    for model in models.values():
+        model.learn(learning_starts + 1)
+    updates = {label: train_block(model, n_updates) for label, model in models.items()}
     best = dict.fromkeys(updates, float("inf"))
     for _ in range(n_blocks):
         for label, update in updates.items():

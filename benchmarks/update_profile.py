@@ -79,7 +79,7 @@ def operator_times(model: Any, n_updates: int) -> tuple[dict[str, float], dict[s
     each was called in the block.
     """
     with profile(activities=[ProfilerActivity.CPU]) as profiler:
-        model.train(gradient_steps=n_updates, batch_size=model.batch_size)
+        train_block(model, n_updates)()
     events = profiler.key_averages()
     return {event.key: event.self_cpu_time_total / 1000 / n_updates for event in events}, {
         event.key: event.count for event in events
@@ -129,13 +129,10 @@ def main(argv: list[str] | None = None) -> Path:
             parser.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     th.set_num_threads(1)
     rows, operators = [], []
+    labels = [*QF_CONFIGURATIONS, SAC_LABEL]
     for task in args.tasks:
-        labels = [*QF_CONFIGURATIONS, SAC_LABEL]
         models = {label: make_model(label, task, args.learning_starts, args.seed) for label in labels}
-        for model in models.values():
-            model.learn(args.learning_starts + 1)  # fills the buffer; the first update is here
-        updates = {label: train_block(model, args.updates) for label, model in models.items()}
-        milliseconds = fastest_ms_per_update(updates, args.blocks, args.updates)
+        milliseconds = fastest_ms_per_update(models, args.learning_starts, args.blocks, args.updates)
         for label, model in models.items():
             times, counts = operator_times(model, args.updates)
             if label != SAC_LABEL:
