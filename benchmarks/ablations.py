@@ -101,6 +101,24 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                                        (*FAST, "batch_size:256",
                                         policy_kwargs(activation_fn="nn.ReLU", normalization="'layer_norm'"),
                                         "action_optimizer:'gradient'")),
+    # Issue 39's amendment of 2026-12-24 (ablations_HalfCheetah-v5_100k.md): the candidate's networks on Ant-v5's own
+    # per-task choice.
+    "relu_layer_norm_multiscale_warmup_fourier": ("multiscale_warmup_fourier with relu_layer_norm's networks",
+                                                  (*FAST, policy_kwargs(basis="'fourier'", activation_fn="nn.ReLU",
+                                                                        normalization="'layer_norm'",
+                                                                        sample_distribution="'multiscale'"),
+                                                   "warmup_distribution:'multiscale'")),
+    # Issue 40's 5 % check of a basis for large d (the rule in ablations_Walker2d-v5_100k.md): the additive terms
+    # only, the interaction order the Humanoid-v5 rule takes (humanoid_cost.md).
+    "relu_layer_norm_order1": ("relu_layer_norm, the basis cut to its additive terms (interaction_order=1: 19 "
+                               "features at d = 6, against 84)",
+                               (*FAST, policy_kwargs(activation_fn="nn.ReLU", normalization="'layer_norm'",
+                                                     interaction_order="1"))),
+    "multiscale_warmup_fourier_order1": ("multiscale_warmup_fourier, the basis cut to its additive terms "
+                                         "(interaction_order=1: 50 features at d = 8, against 330)",
+                                         (*FAST, policy_kwargs(basis="'fourier'", sample_distribution="'multiscale'",
+                                                               interaction_order="1"),
+                                          "warmup_distribution:'multiscale'")),
 }  # fmt: skip
 
 
