@@ -6,8 +6,11 @@ with a randomly initialised [256, 256] tanh coefficient network (the task's obse
 N(0, 1)) gives each of ``--states`` states its own Q(s, .). Per state, each method picks an action:
 
 - ``uniform``: the best of 1000 uniform samples (the paper's policy);
-- ``cem`` and ``gradient``: the same 1000 samples, then ``action_optimizer="cem"`` / ``"gradient"`` with their
-  default settings (``sb3_qfunctional.common.action_optimizers``).
+- ``cem``, ``coordinate`` and ``gradient``: the same 1000 samples, then ``action_optimizer="cem"`` /
+  ``"coordinate"`` / ``"gradient"`` with their default settings (``sb3_qfunctional.common.action_optimizers``).
+
+``--interaction-orders 1 2 whole`` measures each of these bases in turn (``interaction_order=m``: only the terms that
+couple at most ``m`` action dimensions; ``whole``, the default: every term), each with its own random network.
 
 Two measures of the picked action, both under the state's own Q:
 
@@ -128,6 +131,15 @@ def measure(
     return rows
 
 
+def parse_order(parser: argparse.ArgumentParser, order: str) -> int | None:
+    """``--interaction-orders``' values: ``whole`` (``None``) or a positive integer."""
+    if order == "whole":
+        return None
+    if not order.isdigit() or int(order) < 1:
+        parser.error(f"--interaction-orders: each is 'whole' or a positive integer, got {order!r}")
+    return int(order)
+
+
 def random_network(obs_dim: int, basis: LegendreBasis, seed: int) -> Coefficients:
     th.manual_seed(seed)
     network = EnsembleMLP(1, obs_dim, basis.n_features, [256, 256], th.nn.Tanh)
@@ -183,6 +195,8 @@ def write_csv(path: Path, columns: str, rows: list[dict[str, object]]) -> None:
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--dims", nargs="+", type=int, default=list(TASKS), choices=list(TASKS))
+    parser.add_argument("--interaction-orders", nargs="+", default=["whole"], metavar="ORDER",
+                        help="the random networks' bases: 'whole' (every rank-3 term) or an interaction_order")  # fmt: skip
     parser.add_argument("--states", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=50, help="timed calls for one state (a tenth for 512 states)")
     parser.add_argument("--agent", nargs=2, action="append", default=[], metavar=("MODEL", "ENV"),
@@ -195,14 +209,17 @@ def main(argv: list[str] | None = None) -> Path:
     args = parser.parse_args(argv)
     if args.smoke:
         args.dims, args.states, args.repeats = [3], 8, 2
+    orders = [parse_order(parser, order) for order in args.interaction_orders]
     th.set_num_threads(1)
     rows = []
     for dim in args.dims:
         task, obs_dim = TASKS[dim]
-        basis = LegendreBasis(dim, 3)
-        observations = th.randn(args.states, obs_dim, generator=th.Generator().manual_seed(dim))
-        rows += measure(f"random network ({task} sizes)", random_network(obs_dim, basis, dim), observations, basis,
-                        args.repeats)  # fmt: skip
+        for order in orders:
+            basis = LegendreBasis(dim, 3, interaction_order=order)
+            observations = th.randn(args.states, obs_dim, generator=th.Generator().manual_seed(dim))
+            label = "" if order is None else f"; interaction_order={order}: {basis.n_features} features"  # (no comma: CSV)
+            rows += measure(f"random network ({task} sizes{label})", random_network(obs_dim, basis, dim), observations,
+                            basis, args.repeats)  # fmt: skip
     for path, env_id in args.agent:
         source, coefficient_fn, states, basis = agent_source(path, env_id, args.states)
         rows += measure(source, coefficient_fn, states, basis, args.repeats)
@@ -214,15 +231,16 @@ def main(argv: list[str] | None = None) -> Path:
     if return_rows:
         write_csv(args.output_dir / "action_optimizer_returns.csv", RETURNS_COLUMNS, return_rows)
     lines = [
-        "# Maximising Q(s, .) in higher dimensions: uniform samples, CEM and gradient refinement",
+        "# Maximising Q(s, .) in higher dimensions: uniform samples, CEM, coordinate and gradient refinement",
         "",
         f"Command: `{command_line('benchmarks.action_optimizers', argv)}`",
         "",
         f"Machine: {machine_description()}; one torch thread.",
         "",
-        f"{args.states} states per source; a rank-3 Legendre basis; {N_SAMPLES} uniform samples in the first stage of "
-        "every method. Optimizer settings: the defaults (CEM: 64 samples, 6 elites, 2 iterations; gradient: 4 starts, "
-        "10 steps of 0.1 with backtracking).",
+        f"{args.states} states per source; a rank-3 Legendre basis (the whole basis unless the source names an "
+        f"interaction order); {N_SAMPLES} uniform samples in the first stage of every method. Optimizer settings: the "
+        "defaults (CEM: 64 samples, 6 elites, 2 iterations; coordinate: 1 start, 2 sweeps of 33 values per dimension; "
+        "gradient: 4 starts, 10 steps of 0.1 with backtracking).",
         "",
         "| source | d | method | beats this share of random actions | gap to the best found | ms per predict (1 state) "
         "| ms per update (512 states) |",

@@ -7,10 +7,11 @@ from sb3_qfunctional import QFunctional, QFunctionalTD3
 from sb3_qfunctional.common.action_optimizers import (
     ACTION_OPTIMIZERS,
     CEMOptimizer,
+    CoordinateAscentOptimizer,
     GradientAscentOptimizer,
     make_action_optimizer,
 )
-from sb3_qfunctional.common.bases import BASES, PolynomialBasis
+from sb3_qfunctional.common.bases import BASES, LegendreBasis, PolynomialBasis
 from tests.envs import QuadraticBandit, bootstrapped_values
 
 FAST = dict(learning_starts=50, batch_size=32, buffer_size=2000, n_action_samples=200, n_bootstrap_samples=200)
@@ -96,6 +97,8 @@ def test_refinement_never_returns_a_worse_action_and_stays_in_bounds(name, actio
         GradientAscentOptimizer(n_starts=1, n_iterations=1),
         CEMOptimizer(n_samples=8, n_elites=2, n_iterations=4, min_std=1.0),  # wide Gaussians: most draws are clipped
         CEMOptimizer(n_samples=2, n_elites=1, n_iterations=1),
+        CoordinateAscentOptimizer(n_grid=3, n_sweeps=1),  # the ends and 0 only
+        CoordinateAscentOptimizer(n_starts=4, n_grid=5, n_sweeps=4),  # zoomed grids clipped at the faces
     ],
 )
 @pytest.mark.parametrize("masked", [False, True])
@@ -113,7 +116,9 @@ def test_refinement_is_never_worse_and_in_bounds_at_extreme_settings_and_from_ma
     assert (recomputed >= q_values.max(dim=1).values - 1e-5).all()
 
 
-@pytest.mark.parametrize("optimizer", [GradientAscentOptimizer(n_iterations=30), CEMOptimizer(n_iterations=6)])
+@pytest.mark.parametrize(
+    "optimizer", [GradientAscentOptimizer(n_iterations=30), CEMOptimizer(n_iterations=6), CoordinateAscentOptimizer()]
+)
 def test_refinement_finds_the_maximiser_of_a_concave_q(optimizer):
     # Q(a) = -||a - target||^2 is a rank-2 polynomial: 1 term, 3 linear terms, 3 squares (the cross terms are 0)
     basis = PolynomialBasis(3, 2)
@@ -136,6 +141,48 @@ def test_refinement_finds_the_maximiser_of_a_concave_q(optimizer):
     th.testing.assert_close(values, -((actions - target) ** 2).sum(dim=1), rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.parametrize("basis_name", sorted(BASES))
+def test_one_coordinate_sweep_is_the_grid_maximiser_of_an_additive_q(basis_name):
+    # interaction_order=1: Q is a sum of one function per coordinate, so the best of all n_grid ** d grid actions
+    # (brute force, 7 ** 4 = 2401 of them) is found by d * n_grid evaluations, from any start
+    basis = BASES[basis_name](4, 3, interaction_order=1)
+    generator = th.Generator().manual_seed(3)
+    coefficients = th.randn(16, basis.n_features, generator=generator)
+    candidates = th.rand(50, 4, generator=generator) * 2 - 1
+    q_values = coefficients @ basis(candidates).T
+    grid = th.linspace(-1, 1, 7)
+    every_grid_action = th.cartesian_prod(*[grid] * 4)  # [2401, 4]
+    brute_force = (coefficients @ basis(every_grid_action).T).max(dim=1).values
+    _, values = CoordinateAscentOptimizer(n_grid=7, n_sweeps=1).refine(coefficients, basis, candidates, q_values)
+    assert (values >= brute_force - 1e-5).all()
+    # a coupled basis is only searched locally: one sweep falls short of the brute-force grid maximum somewhere
+    coupled = BASES[basis_name](4, 3)
+    coefficients = th.randn(64, coupled.n_features, generator=generator)
+    q_values = coefficients @ coupled(candidates).T
+    brute_force = (coefficients @ coupled(every_grid_action).T).max(dim=1).values
+    _, values = CoordinateAscentOptimizer(n_grid=7, n_sweeps=1).refine(coefficients, coupled, candidates, q_values)
+    assert (values < brute_force - 1e-3).any()
+
+
+def test_later_coordinate_sweeps_refine_below_the_first_grid_step():
+    # Q(a) = -(a - 0.3)^2 in one dimension, n_grid=9: the first grid's step is 0.25 and each later sweep's step is a
+    # quarter of the one before, so the error is at most half a step: 0.125, 0.03125, ...
+    basis = LegendreBasis(1, 2)
+    target = 0.3
+    grid = th.linspace(-1, 1, 201).unsqueeze(-1)
+    coefficients = th.linalg.lstsq(basis(grid), -((grid[:, 0] - target) ** 2)).solution.unsqueeze(0)  # exact: degree 2
+    candidates = th.tensor([[-0.9]])
+    q_values = coefficients @ basis(candidates).T
+    errors = []
+    for n_sweeps in (1, 2, 3, 4):
+        optimizer = CoordinateAscentOptimizer(n_grid=9, n_sweeps=n_sweeps)
+        actions, _ = optimizer.refine(coefficients, basis, candidates, q_values)
+        errors.append(abs(actions.item() - target))
+    assert errors[0] == pytest.approx(0.05, abs=1e-5)  # 0.25, the best of -1, -0.75, ..., 1
+    assert all(error <= 0.125 * 4.0**-sweep + 1e-5 for sweep, error in enumerate(errors))
+    assert errors[3] < errors[2] < errors[1] < errors[0]
+
+
 def test_cem_with_a_generator_repeats_itself():
     basis, coefficients, candidates, q_values = random_problem(3, seed=1)
     cem = CEMOptimizer()
@@ -147,7 +194,7 @@ def test_cem_with_a_generator_repeats_itself():
 @pytest.mark.parametrize(
     ("name", "kwargs", "message"),
     [
-        ("newton", {}, r"Unknown action_optimizer 'newton': use None or one of \['cem', 'gradient'\]"),
+        ("newton", {}, r"Unknown action_optimizer 'newton': use None or one of \['cem', 'coordinate', 'gradient'\]"),
         (None, dict(n_iterations=3), r"without an action_optimizer"),
         ("cem", dict(n_starts=4), r"Unknown action_optimizer_kwargs \['n_starts'\].*takes \['min_std', 'n_elites'"),
         ("cem", dict(n_elites=10, n_samples=8), r"n_elites=10 cannot exceed n_samples=8"),
@@ -158,6 +205,9 @@ def test_cem_with_a_generator_repeats_itself():
         ("gradient", dict(n_starts=1.5), r"n_starts must be a positive integer"),
         ("gradient", dict(refine_targets="yes"), r"refine_targets must be True or False"),
         ("gradient", [1], r"action_optimizer_kwargs must be a dict or None"),
+        ("coordinate", dict(n_grid=2), r"n_grid must be at least 3"),
+        ("coordinate", dict(n_sweeps=0), r"n_sweeps must be a positive integer"),
+        ("coordinate", dict(step_size=0.1), r"Unknown action_optimizer_kwargs \['step_size'\].*takes \['n_grid'"),
     ],
 )
 def test_bad_action_optimizer_settings_are_clear_errors(name, kwargs, message):
@@ -182,7 +232,8 @@ def test_an_optimizer_needs_enough_samples_and_no_entropy_coefficient():
 @pytest.mark.parametrize("algo", [QFunctional, QFunctionalTD3])
 @pytest.mark.parametrize("name", sorted(ACTION_OPTIMIZERS))
 def test_refined_acting_survives_save_load_and_is_deterministic(algo, name, tmp_path):
-    kwargs = dict(refine_targets=True, n_iterations=3)
+    count = "n_sweeps" if name == "coordinate" else "n_iterations"  # a setting each optimizer has, not its default
+    kwargs = {"refine_targets": True, count: 3}
     model = algo("QFPolicy", QuadraticBandit(action_dim=3), seed=0, action_optimizer=name, action_optimizer_kwargs=kwargs,
                  policy_kwargs=POLICY, **FAST)  # fmt: skip
     model.learn(120)
@@ -191,7 +242,7 @@ def test_refined_acting_survives_save_load_and_is_deterministic(algo, name, tmp_
     th.testing.assert_close(model.predict(obs, deterministic=True)[0], action)  # CEM's draws are seeded per call
     model.save(tmp_path / "model")
     loaded = algo.load(tmp_path / "model", env=QuadraticBandit(action_dim=3))
-    assert loaded.policy.action_optimizer.name == name and loaded.policy.action_optimizer.kwargs()["n_iterations"] == 3
+    assert loaded.policy.action_optimizer.name == name and loaded.policy.action_optimizer.kwargs()[count] == 3
     th.testing.assert_close(loaded.predict(obs, deterministic=True)[0], action)
 
 
@@ -237,7 +288,8 @@ def test_an_agent_trained_on_uniform_samples_acts_through_an_optimizer_given_to_
     refining.save(tmp_path / "refining")
     assert QFunctionalTD3.load(tmp_path / "refining").policy.action_optimizer.name == "gradient"
     assert QFunctionalTD3.load(tmp_path / "refining", action_optimizer=None).policy.action_optimizer is None
-    with pytest.raises(ValueError, match=r"Unknown action_optimizer 'adam': use None or one of \['cem', 'gradient'\]"):
+    unknown = r"Unknown action_optimizer 'adam': use None or one of \['cem', 'coordinate', 'gradient'\]"
+    with pytest.raises(ValueError, match=unknown):
         QFunctionalTD3.load(tmp_path / "uniform", action_optimizer="adam")
     with pytest.raises(ValueError, match=r"step_size must be a finite number > 0, got -1"):
         QFunctionalTD3.load(tmp_path / "uniform", action_optimizer="gradient", action_optimizer_kwargs=dict(step_size=-1))

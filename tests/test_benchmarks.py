@@ -405,18 +405,33 @@ def test_action_optimizers_smoke_measures_every_method(tmp_path):
     text = action_optimizers.main(["--smoke", "--output-dir", str(tmp_path)]).read_text()
     rows = read_csv(tmp_path / "action_optimizers.csv")
     assert list(rows[0]) == action_optimizers.CSV_COLUMNS.split(",")
-    assert [row["method"] for row in rows] == ["uniform", "cem", "gradient"]
+    assert [row["method"] for row in rows] == ["uniform", "cem", "coordinate", "gradient"]
     for row in rows:
         assert 0.9 < float(row["fraction_below"]) <= 1 and 0 <= float(row["normalised_gap"]) <= 1
         assert float(row["ms_predict"]) > 0 and float(row["ms_update"]) > 0
-    uniform, cem, gradient = (float(row["normalised_gap"]) for row in rows)
-    assert cem < uniform and gradient < uniform  # refinement closes part of the gap to the best action
+    uniform, cem, coordinate, gradient = (float(row["normalised_gap"]) for row in rows)
+    assert max(cem, coordinate, gradient) < uniform  # refinement closes part of the gap to the best action
     assert "| random network (Hopper-v5 sizes) | 3 | cem |" in text
+
+
+def test_action_optimizers_measures_each_interaction_order_with_its_own_basis(tmp_path):
+    arguments = ["--smoke", "--interaction-orders", "1", "whole", "--output-dir", str(tmp_path)]  # (d = 3)
+    text = action_optimizers.main(arguments).read_text()
+    rows = read_csv(tmp_path / "action_optimizers.csv")
+    sources = {row["source"] for row in rows}
+    additive_source = "random network (Hopper-v5 sizes; interaction_order=1: 10 features)"
+    assert sources == {"random network (Hopper-v5 sizes)", additive_source}
+    additive = {row["method"]: float(row["normalised_gap"]) for row in rows if "interaction_order=1" in row["source"]}
+    # Q is a sum of one cubic per coordinate there: a coordinate sweep over the grid is nearly the maximiser
+    assert additive["coordinate"] < 0.01 < additive["uniform"]
+    assert "interaction_order=1: 10 features) | 3 | coordinate |" in text
+    with pytest.raises(SystemExit):
+        action_optimizers.main(["--smoke", "--interaction-orders", "0", "--output-dir", str(tmp_path)])
 
 
 def test_action_optimizers_measures_a_trained_agent_s_return_acting_through_each_method(tmp_path, monkeypatch):
     from sb3_qfunctional import QFunctionalTD3
-    from sb3_qfunctional.common.action_optimizers import CEMOptimizer, GradientAscentOptimizer
+    from sb3_qfunctional.common.action_optimizers import CEMOptimizer, CoordinateAscentOptimizer, GradientAscentOptimizer
 
     # trained with an optimizer whose settings the other methods must not inherit
     model = QFunctionalTD3("QFPolicy", "Pendulum-v1", learning_starts=50, batch_size=32, n_action_samples=100,
@@ -440,13 +455,14 @@ def test_action_optimizers_measures_a_trained_agent_s_return_acting_through_each
     ).read_text()
     rows = read_csv(tmp_path / "action_optimizer_returns.csv")
     assert list(rows[0]) == action_optimizers.RETURNS_COLUMNS.split(",")
-    assert [row["method"] for row in rows] == ["uniform", "cem", "gradient"]
+    assert [row["method"] for row in rows] == ["uniform", "cem", "coordinate", "gradient"]
     for row in rows:
         assert row["episodes"] == "2" and row["action_dim"] == "1"
         assert -2000 < float(row["mean_return"]) <= 0 and float(row["cpu_seconds_per_episode"]) > 0  # Pendulum's range
     assert f"| Pendulum-v1 agent {path} | 1 | gradient |" in text
-    uniform, cem, gradient = acting
+    uniform, cem, coordinate, gradient = acting
     assert uniform is None and isinstance(cem, CEMOptimizer) and isinstance(gradient, GradientAscentOptimizer)
+    assert isinstance(coordinate, CoordinateAscentOptimizer)
     assert gradient.n_starts == GradientAscentOptimizer().n_starts  # the defaults, not the training's n_starts=2
 
 

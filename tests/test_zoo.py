@@ -44,6 +44,8 @@ def test_register_adds_both_algorithms_and_their_samplers():
 
 @pytest.mark.parametrize("algo", [QFunctional, QFunctionalTD3])
 def test_sampled_hyperparameters_build_a_model_and_convert_back(algo):
+    from sb3_qfunctional.common.action_optimizers import ACTION_OPTIMIZERS
+    from sb3_qfunctional.zoo.hyperparams_opt import ACTION_OPTIMIZERS as SAMPLED_OPTIMIZERS
     from sb3_qfunctional.zoo.hyperparams_opt import (
         convert_qfunctional_params,
         convert_qfunctional_td3_params,
@@ -58,15 +60,18 @@ def test_sampled_hyperparameters_build_a_model_and_convert_back(algo):
     )
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     seen = set()
-    for _ in range(12):
+    for index in range(24):
         trial = study.ask()
         hyperparams = sampler(trial, 1, 1, {})
         assert converter(trial.params) == hyperparams
         seen |= {hyperparams.get("action_optimizer"), hyperparams["policy_kwargs"]["normalization"]}
         model = algo("QFPolicy", "Pendulum-v1", buffer_size=500, **{**hyperparams, "learning_starts": 10})
-        model.learn(20)
+        if index < 12:  # every trial builds its model; half of them train a few steps too
+            model.learn(20)
         study.tell(trial, 0.0)
-    assert {"cem", "gradient", "layer_norm", "batch_renorm"} <= seen  # the new options are sampled too
+    assert {"layer_norm", "batch_renorm"} <= seen and len(seen & set(ACTION_OPTIMIZERS)) >= 2  # new options sampled
+    # and the trials choose among every action optimizer the package has
+    assert set(SAMPLED_OPTIMIZERS.values()) == {None, *ACTION_OPTIMIZERS}
 
 
 @pytest.mark.parametrize("algo", ALGOS)

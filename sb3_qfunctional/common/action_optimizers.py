@@ -11,6 +11,8 @@ refines only a few of the best candidates of each state:
 - ``"gradient"``: projected gradient ascent on ``Q(s, .)``, from the best few candidates. The basis gives
   ``d features / d a`` in closed form (``ActionBasis.value_and_gradient``): each partial derivative of Q is itself
   a Q-functional, so a step costs one small GEMM per state and no pass through the network.
+- ``"coordinate"``: coordinate ascent over a grid of values per action dimension, the others held. With an additive
+  basis (``interaction_order=1``) one sweep is the exact maximiser on the grid, at a cost linear in ``d``.
 
 Each returns, per state, the best action it has evaluated, the starting candidate included: a refined action is
 never worse than the best sampled one, and it stays in ``[-1, 1]``.
@@ -223,8 +225,73 @@ class GradientAscentOptimizer(ActionOptimizer):
         return best_per_state(actions, values)
 
 
+class CoordinateAscentOptimizer(ActionOptimizer):
+    """
+    Coordinate ascent on ``Q(s, .)`` from the ``n_starts`` best shared candidates of each state: one action dimension
+    at a time, the others held, that coordinate moves to the best of ``n_grid`` values if one of them raises Q. A sweep
+    visits every dimension once. The first sweep's values are evenly spaced over ``[-1, 1]``, both ends included;
+    each later sweep's span one step of the previous grid on either side of the current value (clipped to the box),
+    so the resolution is ``2 / (n_grid - 1)`` after one sweep and shrinks by ``(n_grid - 1) / 2`` with each further
+    one. A sweep costs ``d * n_grid`` evaluations per start.
+
+    For an additive basis (``interaction_order=1``: ``Q(s, a) = c_0(s) + sum_i g_i(s, a_i)``) the first sweep finds
+    the maximiser over the whole first grid, ``n_grid ** d`` actions, whatever the start, since each coordinate's best
+    value does not depend on the others; the later sweeps refine it. For coupled bases it is a local search, like
+    gradient ascent, that needs no derivatives and reaches the box's faces and corners, where bang-bang actions lie.
+
+    :param n_starts: candidates refined per state
+    :param n_grid: values tried per coordinate and sweep (at least 3: the two ends and the middle)
+    :param n_sweeps: sweeps over the dimensions
+    :param refine_targets: see ``ActionOptimizer``
+    """
+
+    name = "coordinate"
+    defaults: ClassVar[dict[str, Any]] = dict(n_starts=1, n_grid=33, n_sweeps=2, refine_targets=False)
+
+    def __init__(self, n_starts: int = 1, n_grid: int = 33, n_sweeps: int = 2, refine_targets: bool = False):
+        super().__init__(refine_targets)
+        self.n_starts = check_positive_int("n_starts", n_starts)
+        self.n_grid = check_positive_int("n_grid", n_grid)
+        self.n_sweeps = check_positive_int("n_sweeps", n_sweeps)
+        if self.n_grid < 3:
+            raise ValueError(f"n_grid must be at least 3 (the grid holds both ends of [-1, 1] and 0), got {n_grid!r}")
+
+    @property
+    def n_candidates_needed(self) -> int:
+        return self.n_starts
+
+    def _refine(
+        self,
+        coefficients: th.Tensor,
+        basis: ActionBasis,
+        starts: th.Tensor,
+        start_values: th.Tensor,
+        generator: th.Generator | None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        actions, values = starts.clone(), start_values  # [B, M, d], [B, M]
+        batch_size, n_starts, action_dim = actions.shape
+        unit_grid = th.linspace(-1.0, 1.0, self.n_grid, device=actions.device, dtype=actions.dtype)  # [G]
+        half_width = 1.0
+        for sweep in range(self.n_sweeps):
+            for dim in range(action_dim):  # a loop over the action's coordinates, each step batched over the states
+                centre = actions[..., dim : dim + 1] if sweep > 0 else th.zeros_like(actions[..., :1])  # [B, M, 1]
+                values_tried = (centre + half_width * unit_grid).clamp(-1.0, 1.0)  # [B, M, G]
+                proposals = actions.unsqueeze(2).repeat(1, 1, self.n_grid, 1)  # [B, M, G, d]
+                proposals[..., dim] = values_tried
+                proposal_values = evaluate_per_state(
+                    coefficients, basis(proposals.reshape(batch_size, n_starts * self.n_grid, action_dim))
+                ).reshape(batch_size, n_starts, self.n_grid)
+                best_values, index = proposal_values.max(dim=2)  # [B, M]
+                better = best_values > values
+                chosen = values_tried.gather(2, index.unsqueeze(-1)).squeeze(-1)  # [B, M]
+                actions[..., dim] = th.where(better, chosen, actions[..., dim])
+                values = th.where(better, best_values, values)
+            half_width *= 2.0 / (self.n_grid - 1)  # one step of this sweep's grid on either side
+        return best_per_state(actions, values)
+
+
 ACTION_OPTIMIZERS: dict[str, type[ActionOptimizer]] = {
-    optimizer.name: optimizer for optimizer in (CEMOptimizer, GradientAscentOptimizer)
+    optimizer.name: optimizer for optimizer in (CEMOptimizer, GradientAscentOptimizer, CoordinateAscentOptimizer)
 }
 
 
@@ -232,8 +299,10 @@ def make_action_optimizer(name: str | None, kwargs: dict[str, Any] | None = None
     """
     Build an action optimizer from the algorithm keywords ``action_optimizer`` and ``action_optimizer_kwargs``.
 
-    :param name: ``None`` (the best of the uniform samples, as in the paper), ``"cem"`` or ``"gradient"``
-    :param kwargs: the optimizer's settings (see ``CEMOptimizer`` and ``GradientAscentOptimizer``)
+    :param name: ``None`` (the best of the uniform samples, as in the paper), ``"cem"``, ``"gradient"`` or
+        ``"coordinate"``
+    :param kwargs: the optimizer's settings (see ``CEMOptimizer``, ``GradientAscentOptimizer`` and
+        ``CoordinateAscentOptimizer``)
     :return: the optimizer, or ``None``
     """
     kwargs = {} if kwargs is None else kwargs

@@ -115,13 +115,14 @@ class BaseQFunctional(EntropyTuning, FeasibleExploration, FiniteTransitions, Off
         differentiated at the next states. Needs ``target_network=True``; not with ``ent_coef`` (the soft value
         chooses nothing) nor with ``refine_targets``.
     :param action_optimizer: ``None`` (default): act with the best of the ``n_action_samples`` samples.
-        ``"cem"`` or ``"gradient"``: refine the best few samples of each state (see ``common.action_optimizers``);
-        the shared-sample GEMM stays the first stage. Not available with ``ent_coef``, whose policy is a Boltzmann
-        draw rather than a maximum.
+        ``"cem"``, ``"gradient"`` or ``"coordinate"``: refine the best few samples of each state (see
+        ``common.action_optimizers``); the shared-sample GEMM stays the first stage. Not available with
+        ``ent_coef``, whose policy is a Boltzmann draw rather than a maximum.
     :param action_optimizer_kwargs: the optimizer's settings: ``n_samples``, ``n_elites``, ``n_iterations``,
-        ``min_std`` (``"cem"``); ``n_starts``, ``n_iterations``, ``step_size`` (``"gradient"``); and, for both,
-        ``refine_targets`` (default ``False``): also refine the maximiser of each next state's target Q, whose value
-        then joins the sampled ones before the max or top-n mean
+        ``min_std`` (``"cem"``); ``n_starts``, ``n_iterations``, ``step_size`` (``"gradient"``); ``n_starts``,
+        ``n_grid``, ``n_sweeps`` (``"coordinate"``); and, for all, ``refine_targets`` (default ``False``): also
+        refine the maximiser of each next state's target Q, whose value then joins the sampled ones before the max
+        or top-n mean
     :param action_constraint: a constrained action space (``common.constraints``). ``"auto"`` (default): the
         constraint the env declares (``sb3_qfunctional.envs.ActionConstraintWrapper``), if any; ``None``: none, even
         where the env declares one; or a callable ``constraint(actions [K, d], observations [B, ...]) -> bool mask``

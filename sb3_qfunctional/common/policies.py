@@ -187,8 +187,9 @@ class QFunctionalPolicy(FixedCandidates, ConstrainedCandidates, BasePolicy):
         (pass ``fused=False`` on a device without a fused Adam kernel).
     :param target_network: keep a target copy of the coefficient networks (``False``: none, as in CrossQ; set by
         the algorithm's ``target_network``)
-    :param action_optimizer: ``None``, ``"cem"`` or ``"gradient"``: refine the best sampled candidates of each
-        state when acting greedily (see ``action_optimizers``; set by the algorithm's keyword of the same name)
+    :param action_optimizer: ``None``, ``"cem"``, ``"gradient"`` or ``"coordinate"``: refine the best sampled
+        candidates of each state when acting greedily (see ``action_optimizers``; set by the algorithm's keyword of
+        the same name)
     :param action_optimizer_kwargs: the optimizer's settings
     :param action_constraint: ``None``, or ``constraint(actions, observations) -> mask`` (``common.constraints``,
         set by the algorithm's keyword of the same name): every action the policy returns is feasible. A

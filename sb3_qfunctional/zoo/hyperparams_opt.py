@@ -14,7 +14,7 @@ NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "big": [400, 300], "deep":
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 SAMPLE_COUNTS = [100, 300, 1000, 3000]
 NORMALIZATIONS = {"none": None, "layer_norm": "layer_norm", "batch_renorm": "batch_renorm"}
-ACTION_OPTIMIZERS = {"none": None, "cem": "cem", "gradient": "gradient"}
+ACTION_OPTIMIZERS = {"none": None, "cem": "cem", "coordinate": "coordinate", "gradient": "gradient"}
 
 
 def convert_qfunctional_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
