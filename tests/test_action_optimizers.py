@@ -4,11 +4,13 @@ import pytest
 import torch as th
 
 from sb3_qfunctional import QFunctional, QFunctionalTD3
+from sb3_qfunctional.common import action_optimizers
 from sb3_qfunctional.common.action_optimizers import (
     ACTION_OPTIMIZERS,
     CEMOptimizer,
     CoordinateAscentOptimizer,
     GradientAscentOptimizer,
+    is_additive,
     make_action_optimizer,
 )
 from sb3_qfunctional.common.bases import BASES, LegendreBasis, PolynomialBasis
@@ -162,6 +164,21 @@ def test_one_coordinate_sweep_is_the_grid_maximiser_of_an_additive_q(basis_name)
     brute_force = (coefficients @ coupled(every_grid_action).T).max(dim=1).values
     _, values = CoordinateAscentOptimizer(n_grid=7, n_sweeps=1).refine(coefficients, coupled, candidates, q_values)
     assert (values < brute_force - 1e-3).any()
+
+
+@pytest.mark.parametrize(("action_dim", "rank", "order"), [(5, 3, 1), (4, 1, None), (1, 4, None)])
+def test_an_additive_basis_moves_every_coordinate_at_once_to_the_same_actions(action_dim, rank, order, monkeypatch):
+    basis = LegendreBasis(action_dim, rank, interaction_order=order)
+    assert is_additive(basis) and not is_additive(LegendreBasis(3, 2))
+    generator = th.Generator().manual_seed(5)
+    coefficients = th.randn(32, basis.n_features, generator=generator)
+    candidates = th.rand(40, action_dim, generator=generator) * 2 - 1
+    q_values = coefficients @ basis(candidates).T
+    optimizer = CoordinateAscentOptimizer(n_starts=2, n_grid=9, n_sweeps=3)
+    at_once = optimizer.refine(coefficients, basis, candidates, q_values)
+    monkeypatch.setattr(action_optimizers, "is_additive", lambda basis: False)  # the general path, one at a time
+    in_turn = optimizer.refine(coefficients, basis, candidates, q_values)
+    th.testing.assert_close(at_once, in_turn, rtol=1e-5, atol=1e-5)
 
 
 def test_later_coordinate_sweeps_refine_below_the_first_grid_step():

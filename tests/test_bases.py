@@ -186,3 +186,18 @@ def test_the_derivative_table_is_built_only_when_gradient_refinement_asks_for_it
     assert basis._derivatives is None  # not built with the basis
     basis.value_and_gradient(th.zeros(2, basis.n_features), th.zeros(2, 4, 3))
     assert basis._derivatives is not None
+
+
+@pytest.mark.parametrize("name", sorted(BASES))
+def test_feature_dimensions_name_the_coordinates_each_feature_changes_with(name):
+    basis = BASES[name](3, 3)
+    dimensions = basis.feature_dimensions()
+    assert dimensions.shape == (basis.n_features, 3) and dimensions.dtype == th.bool
+    generator = th.Generator().manual_seed(0)
+    actions = th.rand(64, 3, generator=generator) * 2 - 1
+    for dim in range(3):  # moving one coordinate changes exactly the features that name it
+        moved = actions.clone()
+        moved[:, dim] = th.rand(64, generator=generator) * 2 - 1
+        changes = (basis(moved) - basis(actions)).abs().amax(dim=0) > 1e-6
+        assert th.equal(changes & ~dimensions[:, dim], th.zeros_like(changes))  # never a feature that does not name it
+        assert changes[dimensions[:, dim]].float().mean() > 0.5  # and (all but a sine of 0) the ones that do

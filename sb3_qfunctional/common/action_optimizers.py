@@ -234,9 +234,10 @@ class CoordinateAscentOptimizer(ActionOptimizer):
     so the resolution is ``2 / (n_grid - 1)`` after one sweep and shrinks by ``(n_grid - 1) / 2`` with each further
     one. A sweep costs ``d * n_grid`` evaluations per start.
 
-    For an additive basis (``interaction_order=1``: ``Q(s, a) = c_0(s) + sum_i g_i(s, a_i)``) the first sweep finds
-    the maximiser over the whole first grid, ``n_grid ** d`` actions, whatever the start, since each coordinate's best
-    value does not depend on the others; the later sweeps refine it. For coupled bases it is a local search, like
+    For an additive basis (``interaction_order=1``, or rank 1, or d = 1: ``Q(s, a) = c_0(s) + sum_i g_i(s, a_i)``)
+    each coordinate's best value does not depend on the others, so every coordinate moves at once, from ``n_grid``
+    evaluations per start and sweep (``is_additive``), and the first sweep finds the maximiser over the whole first
+    grid, ``n_grid ** d`` actions, whatever the start; the later sweeps refine it. For coupled bases it is a local search, like
     gradient ascent, that needs no derivatives and reaches the box's faces and corners, where bang-bang actions lie.
 
     :param n_starts: candidates refined per state
@@ -269,25 +270,60 @@ class CoordinateAscentOptimizer(ActionOptimizer):
         generator: th.Generator | None,
     ) -> tuple[th.Tensor, th.Tensor]:
         actions, values = starts.clone(), start_values  # [B, M, d], [B, M]
-        batch_size, n_starts, action_dim = actions.shape
         unit_grid = th.linspace(-1.0, 1.0, self.n_grid, device=actions.device, dtype=actions.dtype)  # [G]
         half_width = 1.0
+        step = self._all_coordinates if is_additive(basis) else self._one_coordinate_at_a_time
         for sweep in range(self.n_sweeps):
-            for dim in range(action_dim):  # a loop over the action's coordinates, each step batched over the states
-                centre = actions[..., dim : dim + 1] if sweep > 0 else th.zeros_like(actions[..., :1])  # [B, M, 1]
-                values_tried = (centre + half_width * unit_grid).clamp(-1.0, 1.0)  # [B, M, G]
-                proposals = actions.unsqueeze(2).repeat(1, 1, self.n_grid, 1)  # [B, M, G, d]
-                proposals[..., dim] = values_tried
-                proposal_values = evaluate_per_state(
-                    coefficients, basis(proposals.reshape(batch_size, n_starts * self.n_grid, action_dim))
-                ).reshape(batch_size, n_starts, self.n_grid)
-                best_values, index = proposal_values.max(dim=2)  # [B, M]
-                better = best_values > values
-                chosen = values_tried.gather(2, index.unsqueeze(-1)).squeeze(-1)  # [B, M]
-                actions[..., dim] = th.where(better, chosen, actions[..., dim])
-                values = th.where(better, best_values, values)
+            centre = actions if sweep > 0 else th.zeros_like(actions)
+            values_tried = (centre.unsqueeze(-1) + half_width * unit_grid).clamp(-1.0, 1.0)  # [B, M, d, G]
+            actions, values = step(coefficients, basis, actions, values, values_tried)
             half_width *= 2.0 / (self.n_grid - 1)  # one step of this sweep's grid on either side
         return best_per_state(actions, values)
+
+    def _one_coordinate_at_a_time(
+        self, coefficients: th.Tensor, basis: ActionBasis, actions: th.Tensor, values: th.Tensor, values_tried: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """One sweep, each coordinate in turn from the actions the previous ones left (``values_tried``: ``[B, M, d, G]``)."""
+        batch_size, n_starts, action_dim = actions.shape
+        for dim in range(action_dim):  # a loop over the action's coordinates, each step batched over the states
+            proposals = actions.unsqueeze(2).repeat(1, 1, self.n_grid, 1)  # [B, M, G, d]
+            proposals[..., dim] = values_tried[:, :, dim]
+            proposal_values = evaluate_per_state(
+                coefficients, basis(proposals.reshape(batch_size, n_starts * self.n_grid, action_dim))
+            ).reshape(batch_size, n_starts, self.n_grid)
+            best_values, index = proposal_values.max(dim=2)  # [B, M]
+            better = best_values > values
+            chosen = values_tried[:, :, dim].gather(2, index.unsqueeze(-1)).squeeze(-1)  # [B, M]
+            actions[..., dim] = th.where(better, chosen, actions[..., dim])
+            values = th.where(better, best_values, values)
+        return actions, values
+
+    def _all_coordinates(
+        self, coefficients: th.Tensor, basis: ActionBasis, actions: th.Tensor, values: th.Tensor, values_tried: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        One sweep of an additive basis, every coordinate at once: Q is a constant plus one term per coordinate, so each
+        coordinate's best value does not depend on the others. Probe ``g`` sets every coordinate to its ``g``-th tried
+        value, and each coordinate's own terms are read off its features: ``G`` evaluations per start, not ``d * G``.
+        """
+        batch_size, n_starts, action_dim = actions.shape
+        term_dims = basis.feature_dimensions().to(coefficients.dtype)  # [F, d]: the dimension of each feature
+        weights = coefficients[:, None, None, :]  # [B, 1, 1, F]
+        probes = values_tried.permute(0, 1, 3, 2).reshape(batch_size, n_starts * self.n_grid, action_dim)
+        features = basis(probes).reshape(batch_size, n_starts, self.n_grid, -1)  # [B, M, G, F]
+        per_coordinate = (features * weights) @ term_dims  # [B, M, G, d]: coordinate i's part of Q at its g-th value
+        best, index = per_coordinate.max(dim=2)  # [B, M, d]
+        current = (basis(actions) * weights[:, 0]) @ term_dims  # [B, M, d]: its part at the current action
+        chosen = values_tried.gather(3, index.unsqueeze(-1)).squeeze(-1)  # [B, M, d]
+        moved = th.where(best > current, chosen, actions)
+        moved_values = evaluate_per_state(coefficients, basis(moved))  # [B, M]
+        raised = moved_values > values  # (rounding aside, wherever a coordinate moved)
+        return th.where(raised.unsqueeze(-1), moved, actions), th.where(raised, moved_values, values)
+
+
+def is_additive(basis: ActionBasis) -> bool:
+    """Whether every term of the basis depends on one action dimension at most (Q is a sum over the dimensions)."""
+    return basis.action_dim == 1 or basis.rank == 1 or basis.interaction_order == 1
 
 
 ACTION_OPTIMIZERS: dict[str, type[ActionOptimizer]] = {

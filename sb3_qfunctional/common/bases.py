@@ -143,6 +143,10 @@ class ActionBasis(nn.Module):
         """Length of the feature vector (number of coefficients the network outputs per critic)."""
         return int(self.scale.shape[0])
 
+    def feature_dimensions(self) -> th.Tensor:
+        """``[n_features, d]``, bool: the action dimensions each feature depends on (none for the constant's)."""
+        return self._expand_scale(self.multi_indices != 0)
+
     def _expand_scale(self, scale: th.Tensor) -> th.Tensor:
         """Per-feature scaling from the per-term scaling (identity unless a term has several features)."""
         return scale
