@@ -110,10 +110,8 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                                                    "warmup_distribution:'multiscale'")),
     # Issue 40's 5 % check of a basis for large d (the rule in ablations_Walker2d-v5_100k.md): the additive terms
     # only, the interaction order the Humanoid-v5 rule takes (humanoid_cost.md).
-    "relu_layer_norm_order1": ("relu_layer_norm, the basis cut to its additive terms (interaction_order=1: 19 "
-                               "features at d = 6, against 84)",
-                               (*FAST, policy_kwargs(activation_fn="nn.ReLU", normalization="'layer_norm'",
-                                                     interaction_order="1"))),
+    "order1": ("lr1e-3_ls5k, the basis cut to its additive terms (interaction_order=1: 19 features at d = 6, "
+               "against 84)", (*FAST, policy_kwargs(interaction_order="1"))),
     "multiscale_warmup_fourier_order1": ("multiscale_warmup_fourier, the basis cut to its additive terms "
                                          "(interaction_order=1: 50 features at d = 8, against 330)",
                                          (*FAST, policy_kwargs(basis="'fourier'", sample_distribution="'multiscale'",
