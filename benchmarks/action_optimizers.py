@@ -214,9 +214,9 @@ def main(argv: list[str] | None = None) -> Path:
     rows = []
     for dim in args.dims:
         task, obs_dim = TASKS[dim]
+        observations = th.randn(args.states, obs_dim, generator=th.Generator().manual_seed(dim))
         for order in orders:
             basis = LegendreBasis(dim, 3, interaction_order=order)
-            observations = th.randn(args.states, obs_dim, generator=th.Generator().manual_seed(dim))
             label = "" if order is None else f"; interaction_order={order}: {basis.n_features} features"  # (no comma: CSV)
             rows += measure(f"random network ({task} sizes{label})", random_network(obs_dim, basis, dim), observations,
                             basis, args.repeats)  # fmt: skip

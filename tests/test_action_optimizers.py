@@ -146,7 +146,7 @@ def test_refinement_finds_the_maximiser_of_a_concave_q(optimizer):
 @pytest.mark.parametrize("basis_name", sorted(BASES))
 def test_one_coordinate_sweep_is_the_grid_maximiser_of_an_additive_q(basis_name):
     # interaction_order=1: Q is a sum of one function per coordinate, so the best of all n_grid ** d grid actions
-    # (brute force, 7 ** 4 = 2401 of them) is found by d * n_grid evaluations, from any start
+    # (brute force, 7 ** 4 = 2401 of them) is found by one sweep, from any start
     basis = BASES[basis_name](4, 3, interaction_order=1)
     generator = th.Generator().manual_seed(3)
     coefficients = th.randn(16, basis.n_features, generator=generator)

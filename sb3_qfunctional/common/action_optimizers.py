@@ -237,8 +237,9 @@ class CoordinateAscentOptimizer(ActionOptimizer):
     For an additive basis (``interaction_order=1``, or rank 1, or d = 1: ``Q(s, a) = c_0(s) + sum_i g_i(s, a_i)``)
     each coordinate's best value does not depend on the others, so every coordinate moves at once, from ``n_grid``
     evaluations per start and sweep (``is_additive``), and the first sweep finds the maximiser over the whole first
-    grid, ``n_grid ** d`` actions, whatever the start; the later sweeps refine it. For coupled bases it is a local search, like
-    gradient ascent, that needs no derivatives and reaches the box's faces and corners, where bang-bang actions lie.
+    grid, ``n_grid ** d`` actions, whatever the start; the later sweeps refine it. For coupled bases it is a local
+    search, like gradient ascent, that needs no derivatives and reaches the box's faces and corners, where bang-bang
+    actions lie.
 
     :param n_starts: candidates refined per state
     :param n_grid: values tried per coordinate and sweep (at least 3: the two ends and the middle)
