@@ -126,8 +126,9 @@ CHOSEN = "lr1e-3_ls5k"
 #: The variant each task's entry in the shipped ``hyperparams/qfunctional_td3.yml`` takes: on the study's four tasks the
 #: chosen one, or the task's own choice under the per-task rule written on 2026-12-21 (the notes of
 #: ``ablations_Hopper-v5_100k.md``: one of ``PER_TASK_CANDIDATES``); on each recheck task (Pendulum-v1,
-#: LunarLanderContinuous-v3) the latest choice its recheck found not worse than the paper's settings. Every other entry
-#: there keeps the paper's settings.
+#: LunarLanderContinuous-v3) the latest choice its recheck found not worse than the paper's settings; on Humanoid-v5 the
+#: configuration the rule of ``humanoid_cost.md`` fixed from cost alone. Every other entry there keeps the paper's
+#: settings.
 CHOSEN_BY_TASK = {
     "Hopper-v5": CHOSEN,
     "Walker2d-v5": CHOSEN,
@@ -135,6 +136,7 @@ CHOSEN_BY_TASK = {
     "Ant-v5": "multiscale_warmup_fourier",  # the per-task rule of 2026-12-21 (ablations_Hopper-v5_100k.md)
     "Pendulum-v1": "lr1e-3_ls5k",
     "LunarLanderContinuous-v3": "lr1e-3_ls5k",
+    "Humanoid-v5": "order1",  # the rule of humanoid_cost.md (issue 40), fixed before any Humanoid-v5 run
 }
 CHOSEN_TASKS = tuple(CHOSEN_BY_TASK)
 #: The variants the per-task rule chooses among.

@@ -10,7 +10,8 @@
 # `multiscale_warmup_fourier`, that is lr1e-3_ls5k with the rank-3 Fourier basis, multiscale candidates and a
 # multiscale random warm-up (benchmarks/results/ablations_Ant-v5_100k.md). By the same rule Hopper-v5, Walker2d-v5
 # and HalfCheetah-v5 keep lr1e-3_ls5k (ablations_Walker2d-v5_100k.md, ablations_HalfCheetah-v5_100k.md).
-# The constrained tasks at the end keep the paper's settings.
+# Humanoid-v5 takes the configuration its study's rule fixed before any run (`order1`: lr1e-3_ls5k with
+# interaction_order=1, benchmarks/results/humanoid_cost.md). The constrained tasks at the end keep the paper's settings.
 # The paper's settings (QFunctionalTD3, the TD3 analogue: two critics, the target is the mean of the top 1 % = 10 of
 # 1000 samples). Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
 # rank-3 Legendre basis, [256, 256] tanh coefficient network, 1000 samples to act and to bootstrap,
@@ -167,13 +168,16 @@ Ant-v5:
   policy_kwargs: "dict(basis='fourier', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2, sample_distribution='multiscale')"
   warmup_distribution: 'multiscale'
 
+# Humanoid-v5 (d = 17): the rule of benchmarks/results/humanoid_cost.md, written before any Humanoid-v5 run: the
+# class defaults (lr1e-3_ls5k) with the rank-3 Legendre basis cut to its additive terms (interaction_order=1, 52
+# features against 1140), the largest order whose update at batch 512 costs about SAC's (1.06x, basis_cost.md).
 Humanoid-v5:
   n_timesteps: 2000000
   policy: 'QFPolicy'
-  learning_rate: !!float 1e-4
+  learning_rate: !!float 1e-3
   batch_size: 512
   buffer_size: 500000
-  learning_starts: 10000
+  learning_starts: 5000
   tau: 0.005
   gamma: 0.99
   train_freq: 1
@@ -186,7 +190,7 @@ Humanoid-v5:
     - gymnasium.wrappers.ClipReward:
         min_reward: -20
         max_reward: 20
-  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2, interaction_order=1)"
 
 HalfCheetah-v5:
   n_timesteps: 1000000
