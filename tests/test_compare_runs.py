@@ -1,0 +1,220 @@
+"""The compare tool's runs: they resume, stop, lock, archive and are reused; the reports keep their notes."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_qfunctional.compare import machine, reports
+from sb3_qfunctional.compare.cli import ARCHIVE_FOLDER_NAME, DEFAULT_OUTPUT_DIR
+from sb3_qfunctional.compare.reports import run_counts, unfinished_lines, write_results
+from sb3_qfunctional.compare.runs import Run, Variant, portable, run_all, run_one
+from sb3_qfunctional.compare.statistics import iqm_with_ci
+from sb3_qfunctional.zoo.evaluation_clock import EVALUATION_CLOCK_FILE
+from sb3_qfunctional.zoo.run_identity import yaml_entry_digest
+
+
+def test_machine_description_names_the_library_versions(monkeypatch):
+    import stable_baselines3
+
+    assert f"stable-baselines3 {stable_baselines3.__version__}" in machine.machine_description()
+    assert f"gymnasium {gym.__version__}" in machine.machine_description()
+    monkeypatch.setattr(machine, "LIBRARIES", ("torch", "no-such-package-here"))
+    assert machine.library_versions() == {"torch": th.__version__, "no-such-package-here": "not installed"}
+
+
+def test_a_run_records_the_library_versions_of_its_start_and_any_installed_while_it_trained(tmp_path, monkeypatch):
+    from sb3_qfunctional.compare import runs
+
+    readings = iter([{"torch": "2.13.0", "mujoco": "4.2.0"}, {"torch": "2.13.0", "mujoco": "4.1.0"}])
+    monkeypatch.setattr(runs, "library_versions", lambda: next(readings))  # one reading as it starts, one at its end
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=100, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
+    run = run_all(variants=[Variant("td3", "td3", ("learning_starts:50", "batch_size:16"))], **arguments)[0]
+    record = json.loads((run.folder / "run.json").read_text())
+    assert record["libraries"] == {"torch": "2.13.0", "mujoco": "4.2.0"}  # what the training process loaded
+    assert record["libraries_changed_during_run"] == {"mujoco": ["4.2.0", "4.1.0"]}
+    assert ", mujoco 4.2.0; run on " in record["machine"]  # its machine line names the same versions
+
+
+def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
+    variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))
+    first = run_all(variants=[variant], **arguments)[0]
+    assert first.finished and not first.reused and first.cpu_seconds > 0
+    record = json.loads((first.folder / "run.json").read_text())
+    assert record["returncode"] == 0 and record["command"] == first.command and "yaml_entry_sha256" in record["settings"]
+    assert record["libraries"]["torch"] == th.__version__ and record["libraries"]["gymnasium"] == gym.__version__
+    assert "libraries_changed_during_run" not in record
+    again = run_all(variants=[variant], **arguments)[0]
+    assert again.reused and again.wall_seconds == first.wall_seconds
+    # a process that listed the run as pending before another one finished it: takes the record, trains nothing
+    late = Run(variant, 0, first.folder, command=first.command)
+    modified = (first.folder / "run.json").stat().st_mtime_ns
+    assert run_one(late).reused and (first.folder / "run.json").stat().st_mtime_ns == modified
+    monkeypatch.chdir(tmp_path)  # the same folder spelled relative to the working directory: still reused
+    assert run_all(variants=[variant], **{**arguments, "log_folder": Path(".")})[0].reused
+    changed = Variant("td3", "td3", ("learning_starts:100", "batch_size:16"))  # other settings in a finished run's folder
+    with pytest.raises(ValueError, match="holds a finished run with other settings"):
+        run_all(variants=[changed], **arguments)
+    (tmp_path / "Pendulum-v1_200" / "STOP").touch()
+    other = Variant("td3_small", "td3", ("learning_starts:100", "batch_size:16"))
+    stopped = run_all(variants=[other], **arguments)
+    assert stopped[0].returncode is None and not stopped[0].reused
+    assert "STOP exists, so no new runs were started" in run_counts(stopped)
+    with pytest.raises(ValueError, match="label"):
+        Variant("td3 fast", "td3")
+    with pytest.raises(ValueError, match="unique"):
+        run_all(variants=[variant, variant], **arguments)
+
+
+def test_finished_runs_are_archived_and_reused_from_the_archive_on_another_machine(tmp_path):
+    import shutil
+
+    archive = tmp_path / "results" / "runs"
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, archive_folder=archive)
+    variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))
+    first = run_all(variants=[variant], log_folder=tmp_path / "logs", **arguments)[0]
+    assert first.finished and first.archive == archive / "Pendulum-v1_200" / f"td3_seed0-{first.archive_digest()}"
+    record = json.loads((first.archive / "run.json").read_text())
+    assert record["command"] == portable(first.command) and record["returncode"] == 0
+    assert str(tmp_path) not in json.dumps(record["command"]) and "<run folder>" in record["command"]
+    assert record["machine"].startswith(machine.machine_description(dated=False) + "; run on ")
+    # a new machine: no log folder at all, only the committed archive
+    elsewhere = run_all(variants=[variant], log_folder=tmp_path / "other_logs", **arguments)[0]
+    assert elsewhere.reused and elsewhere.archived and elsewhere.cpu_seconds == first.cpu_seconds
+    for got, expected in zip(elsewhere.evaluations("Pendulum-v1"), first.evaluations("Pendulum-v1"), strict=True):
+        np.testing.assert_array_equal(got, expected)
+    # the CPU time at each evaluation, measured by the training process, is archived with the evaluations
+    cpu, measured = first.evaluation_cpu_seconds("Pendulum-v1")
+    assert measured and cpu.shape == (2,) and 0 < cpu[0] < cpu[1] <= first.cpu_seconds
+    archived_cpu, archived_measured = elsewhere.evaluation_cpu_seconds("Pendulum-v1")
+    assert archived_measured and archived_cpu.tolist() == cpu.tolist()
+    (first.archive / EVALUATION_CLOCK_FILE).unlink()  # archived before the clock existed: the total, spread by steps
+    spread, spread_measured = elsewhere.evaluation_cpu_seconds("Pendulum-v1")
+    assert not spread_measured and spread.tolist() == pytest.approx([first.cpu_seconds / 2, first.cpu_seconds])
+    with pytest.raises(FileNotFoundError, match="keeps no model"):
+        elsewhere.model_path("Pendulum-v1")
+    record["machine"] = "another machine"
+    (first.archive / "run.json").write_text(json.dumps(record))
+    reused = run_all(variants=[variant], log_folder=tmp_path / "x", train=False, **arguments)
+    assert "1 of them trained on another machine" in run_counts(reused)
+    # other settings are not taken from the archive: that run has its own archive folder, and is trained
+    changed = Variant("td3", "td3", ("learning_starts:100", "batch_size:16"))
+    other = run_all(variants=[changed], log_folder=tmp_path / "x", train=False, **arguments)[0]
+    assert other.returncode is None and other.archive != first.archive
+    tampered = {**record, "command": [*record["command"], "--extra"]}  # a record that does not match its folder
+    (first.archive / "run.json").write_text(json.dumps(tampered))
+    with pytest.raises(ValueError, match="holds the record of another command"):
+        run_all(variants=[variant], log_folder=tmp_path / "z", train=False, **arguments)
+    (first.archive / "run.json").write_text(json.dumps(record))
+    # trained again (--rerun): the new run replaces the archived one, in one rename
+    rerun = run_all(variants=[variant], log_folder=tmp_path / "logs", rerun=True, **arguments)[0]
+    assert json.loads((rerun.archive / "run.json").read_text())["cpu_seconds"] == rerun.cpu_seconds
+    assert sorted(path.name for path in rerun.archive.parent.iterdir()) == sorted({first.archive.name})
+    # a run that finished before the archive existed is archived when a later call reads its record
+    shutil.rmtree(first.archive)
+    again = run_all(variants=[variant], log_folder=tmp_path / "logs", **arguments)[0]
+    assert again.reused and not again.archived and json.loads((first.archive / "run.json").read_text())["returncode"] == 0
+    # a reconstructed record without timings: reported as not recorded
+    record.update(wall_seconds=None, cpu_seconds=None)
+    (first.archive / "run.json").write_text(json.dumps(record))
+    runs = run_all(variants=[variant], log_folder=tmp_path / "y", train=False, **arguments)
+    assert runs[0].archived and np.isnan(runs[0].cpu_seconds)
+    table, _ = write_results(runs, "Pendulum-v1", 200, "table", tmp_path, bootstrap_reps=10)
+    assert "| td3 | 1 |" in "\n".join(table) and "not recorded" in "\n".join(table)
+
+
+def test_a_failed_run_is_reported_with_its_error_and_retrained(tmp_path):
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
+    broken = Variant("td3", "td3", ('policy_kwargs:"dict(rank=3)"',))  # TD3's policy has no rank: the run fails
+    failed = run_all(variants=[broken], **arguments)[0]
+    assert failed.returncode not in (None, 0) and failed.stderr_tail
+    reported = run_all(variants=[broken], train=False, **arguments)[0]  # a later --report-only call still shows it
+    assert reported.returncode == failed.returncode and reported.stderr_tail == failed.stderr_tail
+    text = "\n".join(unfinished_lines([reported]))
+    assert f"Run td3 seed 0 failed (exit {failed.returncode})" in text and "rank" in text  # the error itself
+
+
+def test_a_run_locked_by_a_live_process_is_left_to_it(tmp_path):
+    import os
+
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
+    variant = Variant("td3", "td3", ("learning_starts:100", "batch_size:32"))
+    lock = tmp_path / "Pendulum-v1_200" / "td3_seed0.lock"
+    lock.parent.mkdir()
+    lock.write_text(str(os.getpid()))  # this test's process is alive: another worker holds the run
+    assert run_all(variants=[variant], **arguments)[0].returncode is None
+    lock.write_text("999999999")  # a dead process's lock is taken over
+    assert run_all(variants=[variant], **arguments)[0].finished and not lock.exists()
+
+
+def test_iqm_intervals_are_the_same_each_time_a_report_is_rewritten():
+    finals = {"a": np.array([1.0, 5.0, 2.0, 9.0, 3.0]), "b": np.array([0.0, 1.0, 0.5])}
+    np.random.seed(1)
+    first = iqm_with_ci(finals, reps=500)
+    after = np.random.rand()
+    np.random.seed(2)  # another global state: the same intervals, and the global generator is left as it was
+    assert iqm_with_ci(finals, reps=500) == first
+    np.random.seed(1)
+    assert np.random.rand() == after
+    assert first["a"][1] < first["a"][0] < first["a"][2]  # a real interval around the point estimate
+
+
+def test_a_run_s_settings_hash_only_the_yaml_entry_it_trains_with(tmp_path):
+    yaml_file = tmp_path / "td3.yml"
+    yaml_file.write_text("Hopper-v5:\n  n_timesteps: 1000\n  policy: 'MlpPolicy'\nWalker2d-v5:\n  n_timesteps: 10\n")
+    digest = yaml_entry_digest(yaml_file, "Hopper-v5")
+    yaml_file.write_text(yaml_file.read_text() + "Ant-v5:\n  n_timesteps: 5\n")  # another env's entry added
+    assert yaml_entry_digest(yaml_file, "Hopper-v5") == digest
+    yaml_file.write_text(yaml_file.read_text().replace("n_timesteps: 1000", "n_timesteps: 2000"))  # its own changed
+    assert yaml_entry_digest(yaml_file, "Hopper-v5") != digest
+    assert yaml_entry_digest(yaml_file, "Walker2d-v5") != yaml_entry_digest(yaml_file, "Hopper-v5")
+    yaml_file.write_text(yaml_file.read_text() + "default:\n  n_timesteps: 7\n")
+    assert yaml_entry_digest(yaml_file, "Pendulum-v1") == yaml_entry_digest(yaml_file, "default")
+    assert yaml_entry_digest(tmp_path / "absent.yml", "Hopper-v5") == "none"
+
+
+def test_the_default_archive_folder_is_not_git_ignored():
+    """The archive is committed with the results: a .gitignore rule that hides it loses every run with the machine."""
+    root = Path(__file__).resolve().parents[1]
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    archive = DEFAULT_OUTPUT_DIR / ARCHIVE_FOLDER_NAME / "Hopper-v5_100000" / "td3_seed0-0123456789abcdef" / "run.json"
+    ignored = subprocess.run(["git", "check-ignore", "-q", str(archive)], cwd=root, check=False)
+    assert ignored.returncode == 1, f"{archive} is git-ignored: see `git check-ignore -v {archive}`"
+
+
+def test_regenerating_a_report_keeps_its_hand_written_notes(tmp_path):
+    path = tmp_path / "report.md"
+    reports.write_report(path, ["# Report", "", "| a | 1 |"])
+    notes = [f"{reports.HAND_NOTES_HEADING}; keep them)", "", "- seed 100 was killed and resumed"]
+    path.write_text(path.read_text() + "\n" + "\n".join(notes) + "\n")
+    reports.write_report(path, ["# Report", "", "| a | 2 |"])
+    assert path.read_text().splitlines() == ["# Report", "", "| a | 2 |", "", *notes]
+    reports.write_report(path, ["# Report", "", *notes[:1], "- new notes"])  # a report that writes its own: as is
+    assert path.read_text().splitlines() == ["# Report", "", *notes[:1], "- new notes"]
+
+
+def test_summaries_average_the_evaluations_every_run_has(tmp_path):
+    """A run rebuilt with its last evaluation only must not truncate the others' curves to their first point."""
+    from sb3_qfunctional.compare.statistics import summarise
+
+    variant, runs = Variant("td3", "td3"), []
+    for seed, (timesteps, returns) in enumerate([([100, 200, 300], [1.0, 2.0, 3.0]), ([300], [5.0])]):
+        archive = tmp_path / f"seed{seed}"
+        archive.mkdir()
+        np.savez(archive / "evaluations.npz", timesteps=np.array(timesteps), results=np.array(returns)[:, None])
+        runs.append(Run(variant, seed, tmp_path, returncode=0, archive=archive, archived=True))
+    summary = summarise(runs, "Pendulum-v1", 300)
+    assert summary.curves["td3"][0].tolist() == [300]
+    assert summary.final_returns["td3"].tolist() == [3.0, 5.0]
+    summary = summarise(runs[:1], "Pendulum-v1", 300)
+    assert summary.curves["td3"][0].tolist() == [100, 200, 300] and summary.final_returns["td3"].tolist() == [3.0]
+    np.savez(tmp_path / "seed1" / "evaluations.npz", timesteps=np.array([250]), results=np.array([[5.0]]))
+    with pytest.raises(ValueError, match="no evaluation step in common"):
+        summarise(runs, "Pendulum-v1", 300)
