@@ -170,7 +170,8 @@ Ant-v5:
 
 # Humanoid-v5 (d = 17): the rule of benchmarks/results/humanoid_cost.md, written before any Humanoid-v5 run: the
 # class defaults (lr1e-3_ls5k) with the rank-3 Legendre basis cut to its additive terms (interaction_order=1, 52
-# features against 1140), the largest order whose update at batch 512 costs about SAC's (1.06x, basis_cost.md).
+# features against 1140), the largest order whose update at batch 512 is nearest SAC's; the rule's target, at most
+# SAC's, is missed there (1.06x, measured under load: basis_cost.md).
 Humanoid-v5:
   n_timesteps: 2000000
   policy: 'QFPolicy'

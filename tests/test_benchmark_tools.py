@@ -1,5 +1,6 @@
-"""The measurement scripts (speed, policy quality, sweeps, action optimizers, critic diagnostics, bandit, costs): their
-smoke modes write their results files, with the expected columns."""
+"""The measurement scripts (speed, policy quality, the sampling sweep, the basis and rank sweeps, action optimizers,
+critic diagnostics, the bandit, throughput, edge bias, basis cost, the update profile): their smoke modes write their
+results files, with the expected columns."""
 
 from pathlib import Path
 

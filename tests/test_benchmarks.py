@@ -16,21 +16,8 @@ from benchmarks import (
     sweeps,
 )
 from sb3_qfunctional import QFunctional, QFunctionalTD3, paper
-from sb3_qfunctional.compare.runs import Run, Variant, train_command
 from sb3_qfunctional.zoo import hyperparams_file
 from tests.results_files import read_csv
-
-
-def test_a_variant_trains_with_the_yaml_file_of_its_hyperparameter_set(tmp_path):
-    paper, default = Variant("td3", "td3", hyperparams="paper"), Variant("td3", "td3")
-    for variant in (paper, default):
-        command = train_command("Hopper-v5", variant, 0, 1000, 100, 1, tmp_path)
-        assert command[command.index("--conf-file") + 1] == str(hyperparams_file("td3", variant.hyperparams))
-    settings = [Run(variant, 0, tmp_path, command=command).settings["yaml_entry_sha256"] for variant in (paper, default)]
-    assert settings[0] != settings[1]  # a finished run of one set is never reused for the other
-    assert "--conf-file" not in train_command("Pendulum-v1", Variant("ppo", "ppo"), 0, 100, 10, 1, tmp_path)
-    with pytest.raises(ValueError, match="Unknown hyperparameter set"):
-        Variant("td3", "td3", hyperparams="tuned")
 
 
 def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
@@ -41,7 +28,8 @@ def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
 
 def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_studied_tasks():
     """
-    The entries of ``CHOSEN_TASKS`` (the four MuJoCo tasks, and the recheck tasks where a choice was not worse) in
+    The entries of ``CHOSEN_TASKS`` (the four MuJoCo tasks, the recheck tasks where a choice was not worse, and Humanoid-v5
+    with the configuration its study's rule fixed) in
     the shipped ``qfunctional_td3.yml`` are the paper's with the overrides of their ``CHOSEN_BY_TASK`` variant; every
     other entry, the constrained tasks' included, is the paper's. The overrides change settings the paper's entries
     write out, and ``warmup_distribution``, which they leave at SB3's uniform warm-up (writing it out there would

@@ -13,8 +13,9 @@ import torch as th
 from sb3_qfunctional.compare import machine, reports
 from sb3_qfunctional.compare.cli import ARCHIVE_FOLDER_NAME, DEFAULT_OUTPUT_DIR
 from sb3_qfunctional.compare.reports import run_counts, unfinished_lines, write_results
-from sb3_qfunctional.compare.runs import Run, Variant, portable, run_all, run_one
+from sb3_qfunctional.compare.runs import Run, Variant, portable, run_all, run_one, train_command
 from sb3_qfunctional.compare.statistics import iqm_with_ci
+from sb3_qfunctional.zoo import hyperparams_file
 from sb3_qfunctional.zoo.evaluation_clock import EVALUATION_CLOCK_FILE
 from sb3_qfunctional.zoo.run_identity import yaml_entry_digest
 
@@ -218,3 +219,15 @@ def test_summaries_average_the_evaluations_every_run_has(tmp_path):
     np.savez(tmp_path / "seed1" / "evaluations.npz", timesteps=np.array([250]), results=np.array([[5.0]]))
     with pytest.raises(ValueError, match="no evaluation step in common"):
         summarise(runs, "Pendulum-v1", 300)
+
+
+def test_a_variant_trains_with_the_yaml_file_of_its_hyperparameter_set(tmp_path):
+    paper, default = Variant("td3", "td3", hyperparams="paper"), Variant("td3", "td3")
+    for variant in (paper, default):
+        command = train_command("Hopper-v5", variant, 0, 1000, 100, 1, tmp_path)
+        assert command[command.index("--conf-file") + 1] == str(hyperparams_file("td3", variant.hyperparams))
+    settings = [Run(variant, 0, tmp_path, command=command).settings["yaml_entry_sha256"] for variant in (paper, default)]
+    assert settings[0] != settings[1]  # a finished run of one set is never reused for the other
+    assert "--conf-file" not in train_command("Pendulum-v1", Variant("ppo", "ppo"), 0, 100, 10, 1, tmp_path)
+    with pytest.raises(ValueError, match="Unknown hyperparameter set"):
+        Variant("td3", "td3", hyperparams="tuned")
