@@ -10,12 +10,14 @@ import optuna
 from torch import nn
 
 from sb3_qfunctional.common.action_optimizers import ACTION_OPTIMIZERS as OPTIMIZER_CLASSES
+from sb3_qfunctional.common.torch_layers import NORMALIZATIONS as NORMALIZATION_LAYERS
 
 # Coefficient-network sizes and activations a trial can pick, by name (as the zoo's samplers do).
 NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "big": [400, 300], "deep": [256, 256, 256]}
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 SAMPLE_COUNTS = [100, 300, 1000, 3000]
-NORMALIZATIONS = {"none": None, "layer_norm": "layer_norm", "batch_renorm": "batch_renorm"}
+# Every normalisation the coefficient networks have, by its own name (and "none"), as for the action optimizers
+NORMALIZATIONS: dict[str, str | None] = {"none": None, **{name: name for name in NORMALIZATION_LAYERS}}
 # Every action optimizer the package has, by its own name (and "none": the best sample), so a new one is sampled too
 ACTION_OPTIMIZERS: dict[str, str | None] = {"none": None, **{name: name for name in sorted(OPTIMIZER_CLASSES)}}
 
