@@ -152,6 +152,7 @@ def test_sweeps_plot_keeps_each_variants_colour_in_every_panel(tmp_path, monkeyp
     assert len({panel["legendre_rank3"] for panel in panels}) == 1  # the YAML setting: one colour in all three
 
 
+@pytest.mark.slow  # among the longest of the default run (pytest --durations)
 def test_sweeps_only_trains_the_listed_variants_and_reports_the_rest_as_not_run(tmp_path):
     arguments = ["--smoke", "--sweeps", "rank", "--log-folder", str(tmp_path / "logs"), "--output-dir", str(tmp_path)]
     with pytest.raises(SystemExit):

@@ -98,6 +98,7 @@ def test_every_ablation_variant_builds_a_model():
         assert model.learning_starts == overrides.get("learning_starts", 10_000), variant.label
 
 
+@pytest.mark.slow  # among the longest of the default run (pytest --durations)
 def test_mujoco_100k_smoke_writes_one_csv_row_per_run(tmp_path):
     from benchmarks import mujoco_100k
 
@@ -233,6 +234,7 @@ def test_mujoco_100k_normalises_each_task_by_random_and_td3():
     assert mujoco_100k.aggregate_lines(only_short, randoms, 200)[-1].startswith("Not enough finished runs yet")
 
 
+@pytest.mark.slow  # among the longest of the default run (pytest --durations)
 def test_constrained_smoke_reports_the_infeasible_actions_each_algorithm_sent(tmp_path):
     from benchmarks import constrained
 

@@ -73,6 +73,7 @@ def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
         run_all(variants=[variant, variant], **arguments)
 
 
+@pytest.mark.slow  # among the longest of the default run (pytest --durations)
 def test_finished_runs_are_archived_and_reused_from_the_archive_on_another_machine(tmp_path):
     import shutil
 

@@ -105,6 +105,7 @@ def test_a_compiled_update_computes_the_eager_loss_and_gradients(name):
         th.testing.assert_close(compiled_count, eager_count)
 
 
+@pytest.mark.slow  # among the longest of the default run (pytest --durations)
 def test_several_updates_per_call_under_a_state_dependent_constraint_compile_no_more_graphs():
     graphs = {}
     for gradient_steps in (1, 4):

@@ -285,6 +285,7 @@ def completed_trials(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
     return [trial for trial in study.trials if trial.state == optuna.trial.TrialState.COMPLETE]
 
 
+@pytest.mark.slow  # among the longest of the default run (pytest --durations)
 def test_two_workers_share_one_optuna_study(tmp_path):
     storage = tmp_path / "tune.log"  # a JournalStorage file, as rl_zoo3 reads a path ending in .log
     run_two_tuning_workers(str(storage), tmp_path)
