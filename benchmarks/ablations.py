@@ -120,9 +120,10 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
 }  # fmt: skip
 
 
-#: The variant the study chose, by the rules written down before its runs (the notes of
-#: ``benchmarks/results/ablations_Hopper-v5_100k.md`` and ``ablations_Ant-v5_50k.md``).
-CHOSEN = "lr1e-3_ls5k"
+#: The variant the study chose, by the rules written down before its runs: ``lr1e-3_ls5k`` first (the notes of
+#: ``benchmarks/results/ablations_Hopper-v5_100k.md`` and ``ablations_Ant-v5_50k.md``), then ReLU and LayerNorm on top
+#: of it, by issue 39's screen and confirmation (the notes of ``ablations_HalfCheetah-v5_100k.md``).
+CHOSEN = "relu_layer_norm"
 #: The variant each task's entry in the shipped ``hyperparams/qfunctional_td3.yml`` takes: on the study's four tasks the
 #: chosen one, or the task's own choice under the per-task rule written on 2026-12-21 (the notes of
 #: ``ablations_Hopper-v5_100k.md``: one of ``PER_TASK_CANDIDATES``); on each recheck task (Pendulum-v1,
@@ -133,14 +134,15 @@ CHOSEN_BY_TASK = {
     "Hopper-v5": CHOSEN,
     "Walker2d-v5": CHOSEN,
     "HalfCheetah-v5": CHOSEN,
-    "Ant-v5": "multiscale_warmup_fourier",  # the per-task rule of 2026-12-21 (ablations_Hopper-v5_100k.md)
-    "Pendulum-v1": "lr1e-3_ls5k",
+    # the per-task rule of 2026-12-21 (ablations_Hopper-v5_100k.md), kept by issue 39's amendment of 2026-12-24 04:50
+    "Ant-v5": "multiscale_warmup_fourier",
+    "Pendulum-v1": CHOSEN,  # its recheck found relu_layer_norm not worse (ablations_Pendulum-v1_20k.md)
     "LunarLanderContinuous-v3": "lr1e-3_ls5k",
     "Humanoid-v5": "order1",  # the rule of humanoid_cost.md (issue 40), fixed before any Humanoid-v5 run
 }
 CHOSEN_TASKS = tuple(CHOSEN_BY_TASK)
 #: The variants the per-task rule chooses among.
-PER_TASK_CANDIDATES = (CHOSEN, "fourier", "multiscale_warmup_fourier")
+PER_TASK_CANDIDATES = ("lr1e-3_ls5k", "fourier", "multiscale_warmup_fourier")
 #: The variant ``QFunctionalTD3``'s class defaults hold: the chosen one once both rechecks found it not worse.
 CLASS_DEFAULTS = "lr1e-3_ls5k"
 

@@ -1,17 +1,21 @@
 # The recommended settings of this package (what `python -m sb3_qfunctional.zoo train` and the compare tool use by
-# default). Every entry is the paper's, as in hyperparams/paper/qfunctional_td3.yml, except that the Hopper-v5,
-# Walker2d-v5, HalfCheetah-v5, Pendulum-v1 and LunarLanderContinuous-v3 entries take the sample-efficiency
-# study's choice: lr 1e-3 and 5k random warm-up steps (the variant `lr1e-3_ls5k`, chosen on Hopper-v5 seeds 100-102
-# by a rule written before its screens: benchmarks/results/ablations_Hopper-v5_100k.md; on the other three tasks it
-# ran on one HalfCheetah-v5 seed before the study's runs, benchmarks/results/mujoco_100k.md), which are also
-# QFunctionalTD3's class defaults. Pendulum-v1 and LunarLanderContinuous-v3 take it because their rechecks found it
-# no worse there (benchmarks/results/ablations_Pendulum-v1_20k.md, ablations_LunarLanderContinuous-v3_100k.md).
-# Ant-v5 takes its own choice by the study's per-task rule (written 2026-12-21, ablations_Hopper-v5_100k.md):
-# `multiscale_warmup_fourier`, that is lr1e-3_ls5k with the rank-3 Fourier basis, multiscale candidates and a
-# multiscale random warm-up (benchmarks/results/ablations_Ant-v5_100k.md). By the same rule Hopper-v5, Walker2d-v5
-# and HalfCheetah-v5 keep lr1e-3_ls5k (ablations_Walker2d-v5_100k.md, ablations_HalfCheetah-v5_100k.md).
-# Humanoid-v5 takes the configuration its study's rule fixed before any run (`order1`: lr1e-3_ls5k with
-# interaction_order=1, benchmarks/results/humanoid_cost.md). The constrained tasks at the end keep the paper's settings.
+# default). Every entry is the paper's, as in hyperparams/paper/qfunctional_td3.yml, except these:
+# - Hopper-v5, Walker2d-v5, HalfCheetah-v5 and Pendulum-v1 take the sample-efficiency study's choice,
+#   `relu_layer_norm`: lr 1e-3, 5k random warm-up steps, and ReLU coefficient networks with LayerNorm after each
+#   hidden linear layer. It passed issue 39's screen on HalfCheetah-v5 and its confirmation on Walker2d-v5 and
+#   Hopper-v5, by rules written before their runs (the notes of benchmarks/results/ablations_HalfCheetah-v5_100k.md),
+#   and Pendulum-v1's recheck found it no worse there (ablations_Pendulum-v1_20k.md). The five-seed study of
+#   benchmarks/results/mujoco_100k.md ran with the earlier choice (`lr1e-3_ls5k`, the same without the network change)
+#   until its rerun with these entries is done.
+# - LunarLanderContinuous-v3 keeps `lr1e-3_ls5k` (lr 1e-3 and 5k warm-up steps, QFunctionalTD3's class defaults)
+#   until its recheck of `relu_layer_norm` is done (ablations_LunarLanderContinuous-v3_100k.md).
+# - Ant-v5 takes its own choice by the study's per-task rule (written 2026-12-21, ablations_Hopper-v5_100k.md):
+#   `multiscale_warmup_fourier`, that is lr1e-3_ls5k with the rank-3 Fourier basis, multiscale candidates and a
+#   multiscale random warm-up (benchmarks/results/ablations_Ant-v5_100k.md); issue 39's amendment of 2026-12-24
+#   04:50 UTC keeps it.
+# - Humanoid-v5 takes the configuration its study's rule fixed before any run (`order1`: lr1e-3_ls5k with
+#   interaction_order=1, benchmarks/results/humanoid_cost.md).
+# The constrained tasks at the end keep the paper's settings.
 # The paper's settings (QFunctionalTD3, the TD3 analogue: two critics, the target is the mean of the top 1 % = 10 of
 # 1000 samples). Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
 # rank-3 Legendre basis, [256, 256] tanh coefficient network, 1000 samples to act and to bootstrap,
@@ -39,7 +43,7 @@ Pendulum-v1:
     - gymnasium.wrappers.ClipReward:
         min_reward: -20
         max_reward: 20
-  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.ReLU, n_critics=2, normalization='layer_norm')"
 
 Reacher-v5:
   n_timesteps: 1000000
@@ -123,7 +127,7 @@ Hopper-v5:
     - gymnasium.wrappers.ClipReward:
         min_reward: -20
         max_reward: 20
-  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.ReLU, n_critics=2, normalization='layer_norm')"
 
 Walker2d-v5:
   n_timesteps: 1000000
@@ -144,7 +148,7 @@ Walker2d-v5:
     - gymnasium.wrappers.ClipReward:
         min_reward: -20
         max_reward: 20
-  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.ReLU, n_critics=2, normalization='layer_norm')"
 
 Ant-v5:
   n_timesteps: 1000000
@@ -212,7 +216,7 @@ HalfCheetah-v5:
     - gymnasium.wrappers.ClipReward:
         min_reward: -20
         max_reward: 20
-  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2)"
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.ReLU, n_critics=2, normalization='layer_norm')"
 
 # The constrained tasks (sb3_qfunctional.envs.restricted): the paper's settings of the unconstrained task they wrap,
 # written out in full (no YAML anchors). Their benchmark (benchmarks/constrained.py) ran before the study chose, and

@@ -40,7 +40,7 @@ def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_stu
     paper = yaml.safe_load(hyperparams_file("qfunctional_td3", "paper").read_text())
     shipped = yaml.safe_load(hyperparams_file("qfunctional_td3").read_text())
     assert set(ablations.CHOSEN_TASKS) <= set(shipped)
-    assert {ablations.CHOSEN_BY_TASK[task] for task in mujoco_100k.TASKS} <= set(ablations.PER_TASK_CANDIDATES)
+    assert {ablations.CHOSEN_BY_TASK[task] for task in mujoco_100k.TASKS} <= {ablations.CHOSEN, *ablations.PER_TASK_CANDIDATES}
     for env_id, settings in shipped.items():
         expected = paper[CONSTRAINED_TASKS.get(env_id, env_id)]
         if env_id in ablations.CHOSEN_TASKS:
