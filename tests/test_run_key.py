@@ -100,14 +100,20 @@ def test_the_archived_baseline_runs_are_still_found():
 
 def test_the_archived_qfunctional_runs_of_this_training_version_are_still_found():
     """
-    Until ``TRAINING_VERSION`` is bumped, the Q-functionals' archived runs keep their keys too. One of them (Ant-v5
-    seed 0 of the sample-efficiency study) was left stale before 0.2.0, by the change of Ant-v5's YAML entry.
+    Until ``TRAINING_VERSION`` is bumped, the Q-functionals' archived runs keep their keys too, except those whose
+    YAML entry changed since: Ant-v5 seed 0 of the sample-efficiency study (before 0.2.0), and that study's seeds 0-4
+    on the three tasks whose shipped entries took issue 39's choice (their study is trained again with them).
     """
-    stale = {"Ant-v5_100000/qfunctional_td3_seed0-14fc1a67da3b7c38"}
+    entry_changed = (
+        "Ant-v5_100000/qfunctional_td3_seed0-",
+        *(f"{task}_100000/qfunctional_td3_seed{seed}-" for task in ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5")
+          for seed in range(5)),
+    )  # fmt: skip
     records = [
         (folder, record)
         for folder, record in archived_records()
         if is_qfunctional(record) and record["settings"]["sb3_qfunctional"] == identity.TRAINING_VERSION
-        and name(folder) not in stale
     ]  # fmt: skip
-    assert [name(folder) for folder, record in records if settings_now(record) != record["settings"]] == []
+    stale = sorted(name(folder) for folder, record in records if settings_now(record) != record["settings"])
+    assert [folder for folder in stale if not folder.startswith(entry_changed)] == []
+    assert len(stale) == len(entry_changed)  # each of them is stale, once
