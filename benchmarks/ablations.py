@@ -143,7 +143,8 @@ CHOSEN_BY_TASK = {
 CHOSEN_TASKS = tuple(CHOSEN_BY_TASK)
 #: The variants the per-task rule chooses among.
 PER_TASK_CANDIDATES = ("lr1e-3_ls5k", "fourier", "multiscale_warmup_fourier")
-#: The variant ``QFunctionalTD3``'s class defaults hold: the chosen one once both rechecks found it not worse.
+#: The variant ``QFunctionalTD3``'s class defaults hold: the latest chosen one that both rechecks found not worse
+#: (``relu_layer_norm`` was worse on LunarLanderContinuous-v3, so they keep ``lr1e-3_ls5k``).
 CLASS_DEFAULTS = "lr1e-3_ls5k"
 
 

@@ -8,8 +8,8 @@
 #   benchmarks/results/mujoco_100k.md ran with the earlier choice (`lr1e-3_ls5k`, the same without the network change)
 #   until its rerun with these entries is done.
 # - LunarLanderContinuous-v3 keeps `lr1e-3_ls5k` (lr 1e-3 and 5k warm-up steps, QFunctionalTD3's class defaults)
-#   because its recheck found `relu_layer_norm` worse there (-249.0 against 179.7 over seeds 100-101,
-#   ablations_LunarLanderContinuous-v3_100k.md); so the class defaults keep it too.
+#   because its recheck found `relu_layer_norm` worse there (IQM -249.0 over seeds 100-101, against lr1e-3_ls5k's
+#   179.7 over seeds 100-102: ablations_LunarLanderContinuous-v3_100k.md); so the class defaults keep it too.
 # - Ant-v5 takes its own choice by the study's per-task rule (written 2026-12-21, ablations_Hopper-v5_100k.md):
 #   `multiscale_warmup_fourier`, that is lr1e-3_ls5k with the rank-3 Fourier basis, multiscale candidates and a
 #   multiscale random warm-up (benchmarks/results/ablations_Ant-v5_100k.md); issue 39's amendment of 2026-12-24

@@ -116,4 +116,5 @@ def test_the_archived_qfunctional_runs_of_this_training_version_are_still_found(
     ]  # fmt: skip
     stale = sorted(name(folder) for folder, record in records if settings_now(record) != record["settings"])
     assert [folder for folder in stale if not folder.startswith(entry_changed)] == []
-    assert len(stale) == len(entry_changed)  # each of them is stale, once
+    matched = sorted(prefix for prefix in entry_changed for folder in stale if folder.startswith(prefix))
+    assert matched == sorted(entry_changed)  # each of them is stale, once
