@@ -35,11 +35,17 @@ def test_a_run_records_the_library_versions_of_its_start_and_any_installed_while
     readings = iter([{"torch": "2.13.0", "mujoco": "4.2.0"}, {"torch": "2.13.0", "mujoco": "4.1.0"}])
     monkeypatch.setattr(runs, "library_versions", lambda: next(readings))  # one reading as it starts, one at its end
     arguments = dict(env_id="Pendulum-v1", seeds=1, steps=100, eval_freq=100, eval_episodes=1, log_folder=tmp_path)
-    run = run_all(variants=[Variant("td3", "td3", ("learning_starts:50", "batch_size:16"))], **arguments)[0]
+    threads = th.get_num_threads()
+    th.set_num_threads(3)  # this process's threads, not the training process's (which is given one)
+    try:
+        run = run_all(variants=[Variant("td3", "td3", ("learning_starts:50", "batch_size:16"))], **arguments)[0]
+    finally:
+        th.set_num_threads(threads)
     record = json.loads((run.folder / "run.json").read_text())
     assert record["libraries"] == {"torch": "2.13.0", "mujoco": "4.2.0"}  # what the training process loaded
     assert record["libraries_changed_during_run"] == {"mujoco": ["4.2.0", "4.1.0"]}
     assert ", mujoco 4.2.0; run on " in record["machine"]  # its machine line names the same versions
+    assert f"torch {th.__version__} (1 threads)" in record["machine"]  # and the training process's threads
 
 
 def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
@@ -85,7 +91,7 @@ def test_finished_runs_are_archived_and_reused_from_the_archive_on_another_machi
     record = json.loads((first.archive / "run.json").read_text())
     assert record["command"] == portable(first.command) and record["returncode"] == 0
     assert str(tmp_path) not in json.dumps(record["command"]) and "<run folder>" in record["command"]
-    assert record["machine"].startswith(machine.machine_description(dated=False) + "; run on ")
+    assert record["machine"].startswith(machine.machine_description(dated=False, threads=1) + "; run on ")
     # a new machine: no log folder at all, only the committed archive
     elsewhere = run_all(variants=[variant], log_folder=tmp_path / "other_logs", **arguments)[0]
     assert elsewhere.reused and elsewhere.archived and elsewhere.cpu_seconds == first.cpu_seconds

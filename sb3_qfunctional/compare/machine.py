@@ -33,10 +33,11 @@ def library_versions() -> dict[str, str]:
     return versions
 
 
-def machine_description(dated: bool = True, libraries: dict[str, str] | None = None) -> str:
+def machine_description(dated: bool = True, libraries: dict[str, str] | None = None, threads: int | None = None) -> str:
     """
     CPU model, core count, OS, Python and library versions (``libraries``, as ``library_versions`` read them: by
-    default now), and (``dated``) the date, for a results file.
+    default now), torch's intra-op threads (``threads``: those of the process described, by default this one's), and
+    (``dated``) the date, for a results file.
     """
     import torch
 
@@ -50,9 +51,10 @@ def machine_description(dated: bool = True, libraries: dict[str, str] | None = N
     except OSError:
         pass
     versions = library_versions() if libraries is None else libraries
+    threads = torch.get_num_threads() if threads is None else threads
     listed = ", ".join(f"{name} {version}" for name, version in versions.items() if name != "torch")
     return (
         f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}; "
-        f"Python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads), "
+        f"Python {platform.python_version()}, torch {torch.__version__} ({threads} threads), "
         f"{listed}" + (f"; run on {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}" if dated else "")
     )

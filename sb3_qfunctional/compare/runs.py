@@ -435,7 +435,8 @@ def _train(run: Run, resume: bool = True) -> Run:
     if run.returncode == 0:  # the zoo's rl_model_<steps>_steps.zip snapshots: not needed once the run is done
         for snapshot in run.folder.glob("*/*/rl_model_*_steps.zip"):
             snapshot.unlink()
-    run.machine = machine_description(libraries=libraries)  # the versions the run trained with
+    # The versions and the torch threads the run trained with (its process's, not this one's)
+    run.machine = machine_description(libraries=libraries, threads=int(environment["OMP_NUM_THREADS"]))
     if run.returncode == 0:
         run.monitor = monitor_totals(run.folder)
     record = {
