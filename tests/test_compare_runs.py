@@ -59,6 +59,12 @@ def test_compare_runs_resume_and_stop(tmp_path, monkeypatch):
     assert "libraries_changed_during_run" not in record
     again = run_all(variants=[variant], **arguments)[0]
     assert again.reused and again.wall_seconds == first.wall_seconds
+    threads = th.get_num_threads()
+    th.set_num_threads(3)  # a report written by a process with other threads than the training ones
+    try:
+        assert "trained on" not in run_counts([again])  # is still on the machine the run trained on
+    finally:
+        th.set_num_threads(threads)
     # a process that listed the run as pending before another one finished it: takes the record, trains nothing
     late = Run(variant, 0, first.folder, command=first.command)
     modified = (first.folder / "run.json").stat().st_mtime_ns

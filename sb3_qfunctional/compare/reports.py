@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from sb3_qfunctional.compare.machine import command_line, machine_description
-from sb3_qfunctional.compare.runs import Run
+from sb3_qfunctional.compare.runs import TRAINING_THREADS, Run
 from sb3_qfunctional.compare.statistics import Summary, iqm_with_ci, summarise
 from sb3_qfunctional.zoo.config import HYPERPARAMS_SETS
 
@@ -146,7 +146,9 @@ def report_header(title: str, module: str, argv: list[str] | None, jobs: int, ru
         "",
         f"Command: `{command_line(module, argv)}`",
         "",
-        f"Machine: {machine_description()}; {jobs} training processes at a time, one torch thread each; {run_counts(runs)}",
+        # The machine as the runs trained on it (their threads, not this process's), as the run records name it
+        f"Machine: {machine_description(threads=TRAINING_THREADS)}; {jobs} training processes at a time, "
+        f"{TRAINING_THREADS} torch threads each; {run_counts(runs)}",
     ]
 
 
@@ -154,7 +156,7 @@ def run_counts(runs: Sequence[Run]) -> str:
     reused = sum(run.reused for run in runs)
     trained = sum(run.finished and not run.reused for run in runs)
     text = f"{trained} runs trained by this call, {reused} reused from earlier calls with the same command"
-    here = machine_description(dated=False)
+    here = machine_description(dated=False, threads=TRAINING_THREADS)  # compared with the runs' records
     machines = [run.machine.split("; run on ")[0] or "a machine not recorded" for run in runs if run.reused]
     elsewhere = Counter(machine for machine in machines if machine != here)
     text += "".join(f"; {count} of them trained on {machine}" for machine, count in elsewhere.items())

@@ -29,6 +29,8 @@ from sb3_qfunctional.zoo.config import hyperparams_file, zoo_train_config
 from sb3_qfunctional.zoo.evaluation_clock import EVALUATION_CLOCK_FILE
 from sb3_qfunctional.zoo.run_identity import resumable, run_identity, training_version, yaml_entry_digest
 
+TRAINING_THREADS = 1  # torch's intra-op threads in each training process (set through OMP_NUM_THREADS)
+
 
 @dataclass(frozen=True)
 class Variant:
@@ -404,7 +406,8 @@ def _libraries_changed(at_start: dict[str, str]) -> dict[str, dict[str, list[str
 
 
 def _train(run: Run, resume: bool = True) -> Run:
-    environment = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    threads = str(TRAINING_THREADS)
+    environment = {**os.environ, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads, "MPLBACKEND": "Agg"}
     checkpoint = resumable_checkpoint(run) if resume else None
     previous_attempts: dict[str, Any] = {"resumed_at_steps": [], "cpu_seconds": 0.0, "wall_seconds": 0.0}
     if checkpoint is None:
@@ -436,7 +439,7 @@ def _train(run: Run, resume: bool = True) -> Run:
         for snapshot in run.folder.glob("*/*/rl_model_*_steps.zip"):
             snapshot.unlink()
     # The versions and the torch threads the run trained with (its process's, not this one's)
-    run.machine = machine_description(libraries=libraries, threads=int(environment["OMP_NUM_THREADS"]))
+    run.machine = machine_description(libraries=libraries, threads=TRAINING_THREADS)
     if run.returncode == 0:
         run.monitor = monitor_totals(run.folder)
     record = {
