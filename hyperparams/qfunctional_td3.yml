@@ -5,8 +5,7 @@
 #   hidden linear layer. It passed issue 39's screen on HalfCheetah-v5 and its confirmation on Walker2d-v5 and
 #   Hopper-v5, by rules written before their runs (the notes of benchmarks/results/ablations_HalfCheetah-v5_100k.md),
 #   and Pendulum-v1's recheck found it no worse there (ablations_Pendulum-v1_20k.md). The five-seed study of
-#   benchmarks/results/mujoco_100k.md ran with the earlier choice (`lr1e-3_ls5k`, the same without the network change)
-#   until its rerun with these entries is done.
+#   benchmarks/results/mujoco_100k.md ran with these entries.
 # - LunarLanderContinuous-v3 keeps `lr1e-3_ls5k` (lr 1e-3 and 5k warm-up steps, QFunctionalTD3's class defaults)
 #   because its recheck found `relu_layer_norm` worse there (IQM -249.0 over seeds 100-101, against lr1e-3_ls5k's
 #   179.7 over seeds 100-102: ablations_LunarLanderContinuous-v3_100k.md); so the class defaults keep it too.
