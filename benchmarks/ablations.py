@@ -117,6 +117,12 @@ VARIANTS: dict[str, tuple[str, tuple[str, ...]]] = {
                                          (*FAST, policy_kwargs(basis="'fourier'", sample_distribution="'multiscale'",
                                                                interaction_order="1"),
                                           "warmup_distribution:'multiscale'")),
+    # The Humanoid-v5 amendment of 2026-12-25 (the rule in humanoid_cost.md): order1's tanh units sat beyond |2| on
+    # Humanoid-v5's unscaled observations, so its screen tries the networks the other MuJoCo entries ship with.
+    "relu_layer_norm_order1": ("relu_layer_norm, the basis cut to its additive terms (interaction_order=1: 52 features "
+                               "at d = 17, against 1140)",
+                               (*FAST, policy_kwargs(activation_fn="nn.ReLU", normalization="'layer_norm'",
+                                                     interaction_order="1"))),
 }  # fmt: skip
 
 
