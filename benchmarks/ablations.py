@@ -17,7 +17,7 @@ the ones not run yet included. Writes ``ablations_<env>_<steps>.{csv,md,png}`` t
 import argparse
 from pathlib import Path
 
-from sb3_qfunctional.compare.cli import add_run_arguments, apply_smoke_settings, run_from_args
+from sb3_qfunctional.compare.cli import add_run_arguments, apply_smoke_settings, require_whole_basis_default, run_from_args
 from sb3_qfunctional.compare.reports import report_header, settings_line, write_report, write_results
 from sb3_qfunctional.compare.runs import Variant
 
@@ -26,8 +26,10 @@ ALGO = "qfunctional_td3"
 
 def policy_kwargs(**overrides: str) -> str:
     """
-    The zoo override of the paper YAML's ``policy_kwargs`` for ``qfunctional_td3`` (the same for every task) with
-    entries added or replaced; each value is Python source, as the zoo evaluates it (``normalization="'layer_norm'"``).
+    The zoo override of the paper YAML's ``policy_kwargs`` for ``qfunctional_td3`` (the same for every task up to 9
+    action dimensions; Humanoid-v5's also writes out ``interaction_order=None``) with entries added or replaced; each
+    value is Python source, as the zoo evaluates it (``normalization="'layer_norm'"``). Without an ``interaction_order``
+    it takes the class default, the whole basis up to 9 action dimensions: ``main`` refuses such a variant beyond.
     """
     entries = {"basis": "'legendre'", "rank": "3", "net_arch": "[256, 256]", "activation_fn": "nn.Tanh", "n_critics": "2"}
     entries.update(overrides)
@@ -164,6 +166,11 @@ def chosen_overrides(variant: str = CHOSEN) -> dict[str, object]:
     return overrides
 
 
+def bounds_nothing(variant: str) -> bool:
+    """Whether the variant overrides ``policy_kwargs`` without an ``interaction_order`` (``require_whole_basis_default``)."""
+    return any(item.startswith("policy_kwargs:") and "interaction_order" not in item for item in VARIANTS[variant][1])
+
+
 def ablation_variants(params: list[str]) -> list[Variant]:
     """Every variant, on top of the paper's settings and the command line's ``--params``."""
     return [Variant(label, ALGO, (*overrides, *params), hyperparams="paper") for label, (_, overrides) in VARIANTS.items()]
@@ -183,6 +190,9 @@ def main(argv: list[str] | None = None) -> Path:
         apply_smoke_settings(args)
     if args.hyperparams != "paper":
         parser.error("--hyperparams: the ablations are defined on top of the paper's settings")
+    unbounded = [label for label in args.only or VARIANTS if bounds_nothing(label)]
+    if unbounded:
+        require_whole_basis_default(parser, args.env, f"the policy_kwargs of {unbounded}")
     runs = run_from_args(args, ablation_variants(args.params), only=args.only)
     budget = f"{args.steps // 1000}k" if args.steps % 1000 == 0 else str(args.steps)
     name = f"ablations_{args.env}_{budget}"

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_qfunctional.compare.cli import add_run_arguments, apply_smoke_settings, run_from_args
+from sb3_qfunctional.compare.cli import add_run_arguments, apply_smoke_settings, require_whole_basis_default, run_from_args
 from sb3_qfunctional.compare.reports import (
     RESULTS_HEADER,
     draw_curves,
@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> Path:
     args = parser.parse_args(argv)
     if args.smoke:
         apply_smoke_settings(args)
+    require_whole_basis_default(parser, args.env, "the sweeps' basis overrides")
     sweeps = sweep_variants(args.sweeps, args.params, args.hyperparams)
     unique = list({v.label: v for variants in sweeps.values() for v in variants}.values())
     if args.only is not None and set(args.only) - {v.label for v in unique}:

@@ -22,10 +22,10 @@ REWARD_CLIP = 20.0
 def hyperparams(algo: str = "qfunctional_td3") -> dict[str, Any]:
     """
     The keyword arguments of ``QFunctional`` (``algo="qfunctional"``) or ``QFunctionalTD3`` (``"qfunctional_td3"``)
-    with the paper's settings: rank-3 Legendre basis, [256, 256] tanh coefficient networks, 1000 samples to act and to
-    bootstrap (top 10 for the TD3 analogue), lr 1e-4, batch 512, tau 0.005, gamma 0.99, N(0, 0.05) exploration noise,
-    a 500k buffer, 10k random warm-up steps, one gradient step per env step, a target network, no normalisation and no
-    action optimizer. A new dict on every call.
+    with the paper's settings: the whole rank-3 Legendre basis, [256, 256] tanh coefficient networks, 1000 samples to
+    act and to bootstrap (top 10 for the TD3 analogue), lr 1e-4, batch 512, tau 0.005, gamma 0.99, N(0, 0.05)
+    exploration noise, a 500k buffer, 10k random warm-up steps, one gradient step per env step, a target network, no
+    normalisation and no action optimizer. A new dict on every call.
     """
     if algo not in ("qfunctional", "qfunctional_td3"):
         raise ValueError(f"Unknown algo {algo!r}: use 'qfunctional' or 'qfunctional_td3'")
@@ -46,6 +46,7 @@ def hyperparams(algo: str = "qfunctional_td3") -> dict[str, Any]:
         policy_kwargs=dict(
             basis="legendre",
             rank=3,
+            interaction_order=None,  # the whole basis, also at d > 9 (the class default, "auto", bounds it there)
             net_arch=[256, 256],
             activation_fn=nn.Tanh,
             normalization=None,

@@ -322,9 +322,9 @@ class TestBadInput:
             raise AssertionError("the replay buffer was built before the basis was checked")
 
         monkeypatch.setattr(off_policy_algorithm.OffPolicyAlgorithm, "_setup_model", no_buffer)
-        env = QuadraticBandit(action_dim=17)  # 1140 features at rank 3
+        env = QuadraticBandit(action_dim=17)  # the whole basis: 1140 features at rank 3
         with pytest.raises(ValueError, match="raise bank_memory_mb"):
-            QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(bank_memory_mb=1))
+            QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(bank_memory_mb=1, interaction_order=None))
         with pytest.raises(ValueError, match="more than bank_memory_mb"):
             QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(bank_size=10**6))
 
@@ -398,9 +398,9 @@ def test_load_checks_top_n_against_new_bootstrap_samples(tmp_path):
 
 
 def test_a_saved_high_dimensional_model_loads_with_its_env(tmp_path):
-    # Rank 2 with 80 action dimensions fits the budget; the defaults (rank 3) would not: load must not re-check them.
+    # The whole rank-2 basis in 80 action dimensions fits the budget; at rank 3 it would not: load must not re-check it.
     env = QuadraticBandit(action_dim=80)
-    model = QFunctional("QFPolicy", env, **fast(policy_kwargs=dict(rank=2, bank_size=None)))
+    model = QFunctional("QFPolicy", env, **fast(policy_kwargs=dict(rank=2, bank_size=None, interaction_order=None)))
     model.save(tmp_path / "model")
     loaded = QFunctional.load(tmp_path / "model", env=env)
     assert loaded.policy.basis.rank == 2

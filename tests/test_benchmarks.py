@@ -21,9 +21,13 @@ from tests.results_files import read_csv
 
 
 def test_the_sweeps_baseline_is_the_yaml_setting_of_every_task():
+    """Up to Humanoid-v5's entry, which writes out the whole basis (the class default bounds it at d = 17)."""
     files = hyperparams_file(sweeps.ALGO, "paper")
     for env_id, settings in yaml.safe_load(files.read_text()).items():
-        assert eval(settings["policy_kwargs"], {"nn": nn}) == eval(sweeps.policy_kwargs(), {"nn": nn}), env_id
+        entry = eval(settings["policy_kwargs"], {"nn": nn})
+        if env_id == "Humanoid-v5":
+            assert entry.pop("interaction_order") is None
+        assert entry == eval(sweeps.policy_kwargs(), {"nn": nn}), env_id
 
 
 def test_the_shipped_entries_are_the_papers_with_the_chosen_overrides_on_the_studied_tasks():
@@ -260,3 +264,20 @@ def test_the_constrained_target_is_decided_only_with_every_seed():
     behind = {**iqm, "sac": (2000.0, 0, 0)}
     assert "not met" in constrained.target_lines(behind, one_seed, 1)[-1]
     assert "runs missing" in constrained.target_lines({"td3": iqm["td3"]}, {"td3": 1}, 1)[-1]
+
+
+def test_the_studies_refuse_basis_overrides_that_the_default_would_bound(capsys):
+    """
+    Beyond 9 action dimensions a ``policy_kwargs`` override without ``interaction_order`` takes the class default's
+    bounded basis, not the paper entry's whole one: the sweeps and those ablation variants stop with a usage error.
+    """
+    assert ablations.bounds_nothing("relu_layer_norm") and not ablations.bounds_nothing("relu_layer_norm_order1")
+    assert not ablations.bounds_nothing("paper") and not ablations.bounds_nothing("order1")
+    for main, arguments in (
+        (sweeps.main, []),
+        (ablations.main, ["--only", "order1", "relu_layer_norm"]),
+        (ablations.main, []),  # every variant
+    ):
+        with pytest.raises(SystemExit):
+            main(["--env", "Humanoid-v5", "--steps", "100", *arguments])
+        assert "17 action dimensions" in capsys.readouterr().err

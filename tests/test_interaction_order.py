@@ -7,7 +7,7 @@ import pytest
 import torch as th
 
 from sb3_qfunctional import FourierBasis, LegendreBasis, PolynomialBasis, QFunctional, QFunctionalTD3
-from sb3_qfunctional.common.bases import BASES, count_features, n_terms
+from sb3_qfunctional.common.bases import AUTO_MAX_TERMS, BASES, count_features, n_terms, resolve_interaction_order
 from tests.envs import QuadraticBandit
 
 ALL_BASES = [LegendreBasis, PolynomialBasis, FourierBasis]
@@ -75,10 +75,11 @@ def test_the_closed_form_gradient_of_a_bounded_basis_is_autograds(basis_class):
     th.testing.assert_close(gradient, autograd, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("order", [0, -1, 1.5, "2", True])
+@pytest.mark.parametrize("order", [0, -1, 1.5, "2", "automatic", True])
 def test_the_interaction_order_must_be_a_positive_whole_number_or_none(order):
-    with pytest.raises(ValueError, match="interaction_order must be"):
-        LegendreBasis(3, 3, interaction_order=order)
+    if order != "automatic":
+        with pytest.raises(ValueError, match="interaction_order must be"):
+            LegendreBasis(3, 3, interaction_order=order)  # (a basis instance takes no "auto")
     with pytest.raises(ValueError, match="interaction_order must be"):
         QFunctionalTD3("QFPolicy", QuadraticBandit(), policy_kwargs=dict(interaction_order=order), **FAST)
 
@@ -109,7 +110,7 @@ def test_a_policy_with_a_bounded_basis_trains_acts_by_gradient_and_survives_save
 def test_the_bank_is_sized_from_the_bounded_count():
     # rank 4 in 17 dimensions: C(21, 4) = 5985 features for the whole basis, 1 + 4 * 17 + 6 * 136 = 885 at order 2
     env = QuadraticBandit(action_dim=17)
-    whole = QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(rank=4, bank_memory_mb=8), **FAST)
+    whole = QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(rank=4, bank_memory_mb=8, interaction_order=None), **FAST)
     bounded = QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(rank=4, bank_memory_mb=8, interaction_order=2), **FAST)
     assert whole.policy.basis.n_features == math.comb(21, 4) and bounded.policy.basis.n_features == 885
     assert whole.policy.bank is not None and bounded.policy.bank is not None
@@ -121,7 +122,7 @@ def test_a_basis_too_large_for_the_bank_names_the_interaction_order_that_fits():
     # rank 8: C(25, 8) = 1081575 features, far beyond the bank's 256 MiB; the largest order that fits is 3, with
     # 1 + 8 * 17 + 28 * 136 + 56 * 680 = 42025 features
     with pytest.raises(ValueError, match=r"1081575 features per action.*interaction_order=3 \(42025 features"):
-        QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(rank=8))
+        QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(rank=8, interaction_order=None))
     model = QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(rank=8, interaction_order=2, bank_size=2000), **FAST)
     assert model.policy.basis.n_features == 3945
     with pytest.raises(ValueError, match=r"interaction_order=1 \(137 features"):  # order 2 does not fit in 1 MiB
@@ -145,3 +146,73 @@ def test_the_fewer_terms_hint_comes_only_where_the_basis_size_is_the_cause():
     assert "interaction_order=1 (19 features" in message(bank_size=20_000, bank_memory_mb=3)
     model = QFunctionalTD3("QFPolicy", env, policy_kwargs=dict(bank_size=20_000, bank_memory_mb=3, interaction_order=1))
     assert model.policy.bank is not None and model.policy.bank.size == 20_000
+
+
+@pytest.mark.parametrize(
+    ("action_dim", "rank", "expected_order", "expected_terms"),
+    [
+        (1, 3, None, 4),
+        (6, 3, None, 84),  # HalfCheetah, Walker2d: the paper's whole basis
+        (8, 3, None, 165),  # Ant
+        (8, 4, None, 495),  # up to 9 dimensions the rank asked for is kept whole, however many terms it has
+        (9, 3, None, 220),
+        (10, 2, None, 66),  # a larger space whose whole basis is small
+        (10, 3, 2, 166),  # the whole basis has 286 terms; order 2 fits in 256
+        (12, 3, 2, 235),
+        (13, 3, 1, 40),  # order 2 has 274 terms
+        (17, 3, 1, 52),  # Humanoid: the configuration of the shipped Humanoid-v5 entry
+        (17, 2, None, 171),
+        (100, 3, 1, 301),  # no order fits in 256 terms: order 1, the smallest
+    ],
+)
+def test_auto_keeps_the_whole_basis_on_small_action_spaces_and_bounds_it_on_large_ones(
+    action_dim, rank, expected_order, expected_terms
+):
+    order = resolve_interaction_order(action_dim, rank, "auto")
+    assert order == expected_order and n_terms(action_dim, rank, order) == expected_terms
+    if order is not None and order > 1:  # the largest order within the budget: one more does not fit
+        assert n_terms(action_dim, rank, order) <= AUTO_MAX_TERMS < n_terms(action_dim, rank, order + 1)
+
+
+@pytest.mark.parametrize("algo", [QFunctional, QFunctionalTD3])
+def test_a_new_users_default_basis_is_bounded_at_d_17_and_saved_resolved(algo, tmp_path):
+    env = QuadraticBandit(action_dim=17)
+    model = algo("QFPolicy", env, **FAST)
+    assert model.policy.interaction_order == 1 and model.policy.basis.n_features == 52
+    model.save(tmp_path / "model")
+    # the saved order is the resolved one, not "auto": a later rule for "auto" cannot change a saved model's basis
+    assert algo.load(tmp_path / "model").policy_kwargs.get("interaction_order", "absent") in (1, "absent")
+    loaded = algo.load(tmp_path / "model", env=model.get_env())
+    assert loaded.policy.interaction_order == 1 and loaded.policy.basis.n_features == 52
+    assert loaded.policy._get_constructor_parameters()["interaction_order"] == 1
+    whole = algo("QFPolicy", env, policy_kwargs=dict(interaction_order=None, bank_size=2000), **FAST)
+    assert whole.policy.interaction_order is None and whole.policy.basis.n_features == 1140
+    small = algo("QFPolicy", QuadraticBandit(action_dim=6), **FAST)
+    assert small.policy.interaction_order is None and small.policy.basis.n_features == 84
+
+
+def test_auto_with_a_basis_instance_keeps_the_instances_terms():
+    basis = LegendreBasis(17, 2)  # 171 terms
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(action_dim=17), policy_kwargs=dict(basis=basis), **FAST)
+    assert model.policy.basis is basis and model.policy.interaction_order is None
+
+
+@pytest.mark.parametrize("algo", ["qfunctional", "qfunctional_td3"])
+def test_every_paper_entry_takes_the_papers_whole_basis(algo):
+    import gymnasium as gym
+    import yaml
+    from torch import nn
+
+    import sb3_qfunctional.envs  # noqa: F401  (registers the constrained tasks)
+    from sb3_qfunctional.common.settings import basis_interaction_order
+    from sb3_qfunctional.zoo import hyperparams_file
+
+    entries = yaml.safe_load(hyperparams_file(algo, "paper").read_text())
+    assert "Humanoid-v5" in entries
+    for env_id, settings in entries.items():
+        kwargs = eval(settings["policy_kwargs"], {"nn": nn})
+        env = gym.make(env_id)
+        action_dim = int(np.prod(env.action_space.shape))
+        env.close()
+        order = basis_interaction_order(kwargs["basis"], action_dim, kwargs["rank"], kwargs.get("interaction_order", "auto"))
+        assert order is None, env_id

@@ -261,9 +261,9 @@ def test_an_oversized_basis_is_rejected_from_its_feature_count_before_anything_i
     monkeypatch.setattr(bases.ProductBasis, "_derivative_terms", not_built)
     start = time.perf_counter()
     with pytest.raises(ValueError, match="LegendreBasis\\(rank=8\\) has 1081575 features per action"):
-        QFunctionalTD3("QFPolicy", QuadraticBandit(action_dim=17), policy_kwargs=dict(rank=8))
+        QFunctionalTD3("QFPolicy", QuadraticBandit(action_dim=17), policy_kwargs=dict(rank=8, interaction_order=None))
     with pytest.raises(ValueError, match="1081575 features per action"):
-        QFunctionalPolicy(OBS_SPACE, spaces.Box(-1, 1, (17,)), ConstantSchedule(1e-3), rank=8)
+        QFunctionalPolicy(OBS_SPACE, spaces.Box(-1, 1, (17,)), ConstantSchedule(1e-3), rank=8, interaction_order=None)
     assert time.perf_counter() - start < 5  # a backstop: it used to take 75 s
 
 

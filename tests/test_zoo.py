@@ -337,6 +337,9 @@ def test_the_python_paper_settings_are_the_paper_yamls(algo):
             key: value for key, value in settings.items() if key in entry and key not in zoo_only
         }, env_id
         yaml_policy_kwargs = {"n_critics": ALGOS_BY_NAME[algo].default_n_critics, **eval(entry["policy_kwargs"], {"nn": nn})}
+        # the YAML writes interaction_order=None out only where the class default differs (Humanoid-v5's d = 17):
+        # test_interaction_order checks that every entry takes the whole basis
+        yaml_policy_kwargs.setdefault("interaction_order", None)
         assert yaml_policy_kwargs == {key: value for key, value in settings["policy_kwargs"].items() if key != "normalization"}
         assert entry["env_wrapper"] == [{"gymnasium.wrappers.ClipReward": {"min_reward": -20, "max_reward": 20}}]
     # the keys the YAML leaves to the class defaults are the paper's own (no normalisation, a target network)

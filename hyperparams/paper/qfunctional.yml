@@ -164,7 +164,9 @@ Humanoid-v5:
     - gymnasium.wrappers.ClipReward:
         min_reward: -20
         max_reward: 20
-  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh)"
+  # interaction_order=None: the paper's whole basis (1140 terms at d = 17), which the class default ('auto') cuts to
+  # its additive terms at this d
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, interaction_order=None)"
 
 HalfCheetah-v5:
   n_timesteps: 1000000

@@ -14,7 +14,10 @@ by 1), as in the authors' code, so high-order terms start small.
 most ``m`` action dimensions (``m = 1``: additive; ``m = 2``: additive and pairwise). There are
 ``sum_{j <= m} C(d, j) C(rank, j)`` of them (``j`` dimensions, and ``C(rank, j)`` ways to give them positive degrees
 of total at most ``rank``), which grows as ``d^m`` rather than ``d^rank``: at ``d = 17`` and rank 3, 460 terms for
-``m = 2`` against 1140 for the whole basis. ``None`` (the default, the paper's) keeps them all.
+``m = 2`` against 1140 for the whole basis. ``None`` (the paper's) keeps them all. ``"auto"`` (the policies' default,
+``resolve_interaction_order``) keeps them all on action spaces of up to 9 dimensions, and on larger ones while there
+are at most ``AUTO_MAX_TERMS`` (256) of them, else takes the largest order that stays within that: at rank 3, order 2
+at ``d = 10-12`` and order 1 from ``d = 13`` (52 terms at Humanoid's ``d = 17``).
 """
 
 import itertools
@@ -57,6 +60,45 @@ def n_terms(action_dim: int, rank: int, interaction_order: int | None = None) ->
     if interaction_order is None:
         return math.comb(action_dim + rank, rank)
     return sum(math.comb(action_dim, j) * math.comb(rank, j) for j in range(min(interaction_order, rank, action_dim) + 1))
+
+
+#: ``interaction_order="auto"`` keeps the whole basis on action spaces of up to this many dimensions, whatever the rank
+#: (the rank-3 basis has 220 terms at d = 9 and 286 at d = 10)
+AUTO_WHOLE_BASIS_MAX_DIM = 9
+#: on larger ones, the whole basis while it has at most this many terms, else the largest order that stays within it.
+#: 256 is the coefficient network's default hidden width: beyond it the network's output layer outgrows its hidden
+#: layers, and the update's cost grows with the basis (``benchmarks/results/basis_cost.md``: at d = 17, batch 512, the
+#: whole rank-3 basis costs 4.0x SAC's update, order 2 2.15x, order 1 1.06x; at d = 6 and 8 the whole basis, 84 and
+#: 165 terms, costs at most 10 % and 30 % more than order 1)
+AUTO_MAX_TERMS = 256
+
+
+def resolve_interaction_order(action_dim: int, rank: int, interaction_order: object) -> int | None:
+    """
+    The interaction order of a named basis, with ``"auto"`` resolved: ``None`` (the whole basis) for at most
+    ``AUTO_WHOLE_BASIS_MAX_DIM`` action dimensions or at most ``AUTO_MAX_TERMS`` terms; otherwise the largest order
+    whose terms stay within ``AUTO_MAX_TERMS``, and 1 if none does. At rank 3: order 2 at d = 10-12, order 1 from
+    d = 13 (52 terms at Humanoid's d = 17).
+
+    :param action_dim: dimension of the action space
+    :param rank: maximal total degree
+    :param interaction_order: ``"auto"``, ``None`` (all terms) or a positive whole number
+    :return: ``None`` or a positive whole number; a ``ValueError`` for anything else
+    """
+    if not isinstance(interaction_order, str):
+        return check_interaction_order(interaction_order)
+    if interaction_order != "auto":
+        raise ValueError(
+            f"interaction_order must be 'auto', None (every term) or a positive whole number, got {interaction_order!r}"
+        )
+    action_dim = check_positive_int("action_dim", action_dim)
+    rank = check_positive_int("rank", rank)
+    if action_dim <= AUTO_WHOLE_BASIS_MAX_DIM or n_terms(action_dim, rank) <= AUTO_MAX_TERMS:
+        return None
+    for order in range(min(rank, action_dim) - 1, 1, -1):
+        if n_terms(action_dim, rank, order) <= AUTO_MAX_TERMS:
+            return order
+    return 1
 
 
 def check_interaction_order(interaction_order: object) -> int | None:

@@ -32,8 +32,10 @@ from sb3_qfunctional.common.constraints.protocol import ActionConstraint
 from sb3_qfunctional.common.selection import boltzmann_index, check_acting_reduction, combine_critics_min, greedy_index
 from sb3_qfunctional.common.settings import (
     DEFAULT_BASIS,
+    DEFAULT_INTERACTION_ORDER,
     DEFAULT_RANK,
     bank_size_for,
+    basis_interaction_order,
     build_basis,
     check_architecture,
     check_network,
@@ -137,9 +139,12 @@ class QFunctionalPolicy(FixedCandidates, ConstrainedCandidates, BasePolicy):
     :param scale_power: each basis term is divided by ``||c||^scale_power`` (named bases only; default 2,
         as in the authors' code)
     :param interaction_order: keep only the basis terms that couple at most this many action dimensions (named
-        bases only): ``None`` (default, the paper's) keeps every term of total degree ``<= rank``, ``C(rank + d, d)``
-        of them; ``2`` keeps the additive and pairwise ones, ``1 + rank d + C(rank, 2) C(d, 2)`` (460 instead of 1140
-        at rank 3 for Humanoid's 17 dimensions), a size that grows as ``d^2`` (``common.bases``)
+        bases only): ``None`` (the paper's) keeps every term of total degree ``<= rank``, ``C(rank + d, d)`` of them;
+        ``2`` keeps the additive and pairwise ones, ``1 + rank d + C(rank, 2) C(d, 2)`` (460 instead of 1140 at
+        rank 3 for Humanoid's 17 dimensions), a size that grows as ``d^2``; ``1`` the additive ones. ``"auto"``
+        (default) is ``None`` on action spaces of up to 9 dimensions (the paper's basis on every task but Humanoid),
+        and on larger ones the largest order within 256 terms (order 1 at rank 3 and ``d = 17``); the policy saves
+        the order it resolved to (``common.bases.resolve_interaction_order``)
     :param net_arch: hidden layers of each coefficient network (default ``[256, 256]``, paper Table 2), or SB3's
         ``dict(pi=[...], qf=[...])``: ``qf`` is used, a ``pi`` is ignored with a warning (there is no actor)
     :param activation_fn: activation function (default ``nn.Tanh``, paper Table 2)
@@ -213,7 +218,7 @@ class QFunctionalPolicy(FixedCandidates, ConstrainedCandidates, BasePolicy):
         basis: str | ActionBasis = DEFAULT_BASIS,
         rank: int = DEFAULT_RANK,
         scale_power: float | None = None,
-        interaction_order: int | None = None,
+        interaction_order: int | str | None = DEFAULT_INTERACTION_ORDER,
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.Tanh,
         normalization: str | None = None,
@@ -254,7 +259,6 @@ class QFunctionalPolicy(FixedCandidates, ConstrainedCandidates, BasePolicy):
         self.basis_arg = basis
         self.rank = rank
         self.scale_power = scale_power
-        self.interaction_order = interaction_order
         # The bank is sized from the basis's closed-form feature count before the basis is built: an oversized basis
         # is a clear error at once, not after seconds of building it.
         size = bank_size_for(
@@ -269,6 +273,9 @@ class QFunctionalPolicy(FixedCandidates, ConstrainedCandidates, BasePolicy):
             interaction_order,
         )
         self.basis = build_basis(basis, self.action_dim, rank, scale_power, interaction_order)
+        #: the order the basis was built with (``"auto"`` resolved), which ``save`` writes: a later rule for ``"auto"``
+        #: cannot change a saved model's basis
+        self.interaction_order = basis_interaction_order(basis, self.action_dim, rank, interaction_order)
         self.net_arch = check_network(net_arch, activation_fn)
         self.activation_fn = activation_fn
         check_normalization(normalization, normalization_kwargs)

@@ -17,7 +17,7 @@ from stable_baselines3.common.save_util import json_to_data, open_path
 from torch import nn
 
 from sb3_qfunctional.common.action_optimizers import make_action_optimizer
-from sb3_qfunctional.common.bases import ActionBasis, basis_class, count_features, make_basis
+from sb3_qfunctional.common.bases import ActionBasis, basis_class, count_features, make_basis, resolve_interaction_order
 from sb3_qfunctional.common.candidates import (
     DEFAULT_BANK_MEMORY_MB,
     BankTooLargeError,
@@ -207,15 +207,32 @@ def check_same_target_network(
 DEFAULT_BASIS = "legendre"
 DEFAULT_RANK = 3
 DEFAULT_SCALE_POWER = 2.0
+#: the policies' default ``interaction_order``: the whole basis while it is small (``common.bases.AUTO_MAX_TERMS``)
+DEFAULT_INTERACTION_ORDER = "auto"
 
 
-def check_basis(basis: Any, action_dim: int, rank: Any, scale_power: Any, interaction_order: Any = None) -> tuple[int, str]:
+def basis_interaction_order(basis: Any, action_dim: int, rank: Any, interaction_order: Any) -> int | None:
+    """
+    The ``interaction_order`` a policy's basis is built with: ``"auto"`` resolved for a named basis
+    (``common.bases.resolve_interaction_order``), and ``None`` for an ``ActionBasis`` instance given ``"auto"`` (an
+    instance has its own terms; an explicit order with an instance is ``check_basis``'s error).
+    """
+    if isinstance(basis, ActionBasis):
+        return None if isinstance(interaction_order, str) and interaction_order == "auto" else interaction_order
+    basis_class(basis)  # (an unknown name is the first error)
+    return resolve_interaction_order(action_dim, rank, interaction_order)
+
+
+def check_basis(
+    basis: Any, action_dim: int, rank: Any, scale_power: Any, interaction_order: Any = DEFAULT_INTERACTION_ORDER
+) -> tuple[int, str]:
     """
     Check the basis settings without building the basis (at rank 8 in 17 dimensions, a million features, that alone
     takes seconds).
 
     :return: its number of features, in closed form, and its name as error messages give it
     """
+    interaction_order = basis_interaction_order(basis, action_dim, rank, interaction_order)
     if isinstance(basis, ActionBasis):
         for keyword, value in (("scale_power", scale_power), ("interaction_order", interaction_order)):
             if value is not None:
@@ -230,7 +247,11 @@ def check_basis(basis: Any, action_dim: int, rank: Any, scale_power: Any, intera
 
 
 def build_basis(
-    basis: str | ActionBasis, action_dim: int, rank: int, scale_power: float | None, interaction_order: int | None = None
+    basis: str | ActionBasis,
+    action_dim: int,
+    rank: int,
+    scale_power: float | None,
+    interaction_order: int | str | None = DEFAULT_INTERACTION_ORDER,
 ) -> ActionBasis:
     """
     The basis of a policy, from the policy keyword arguments.
@@ -239,11 +260,13 @@ def build_basis(
     :param action_dim: dimension of the action space
     :param rank: maximal total degree (named bases only)
     :param scale_power: coefficient scaling exponent (named bases only; ``None`` means 2)
-    :param interaction_order: at most this many action dimensions per term (named bases only; ``None``: all)
+    :param interaction_order: at most this many action dimensions per term (named bases only; ``None``: all;
+        ``"auto"``: ``basis_interaction_order``)
     """
     check_basis(basis, action_dim, rank, scale_power, interaction_order)
     scale_power = DEFAULT_SCALE_POWER if scale_power is None else scale_power
-    return make_basis(basis, action_dim, rank, scale_power, interaction_order)
+    order = basis_interaction_order(basis, action_dim, rank, interaction_order)
+    return make_basis(basis, action_dim, rank, scale_power, order)
 
 
 def check_policy_kwargs(action_space: spaces.Box, policy_kwargs: dict[str, Any], min_bank_size: int) -> None:
@@ -265,7 +288,7 @@ def check_policy_kwargs(action_space: spaces.Box, policy_kwargs: dict[str, Any],
         policy_kwargs.get("bank_size"),
         policy_kwargs.get("bank_memory_mb", DEFAULT_BANK_MEMORY_MB),
         min_bank_size,
-        policy_kwargs.get("interaction_order"),
+        policy_kwargs.get("interaction_order", DEFAULT_INTERACTION_ORDER),
     )
     check_positive_int("n_critics", policy_kwargs.get("n_critics", 1))
     net_arch = check_network(policy_kwargs.get("net_arch"), policy_kwargs.get("activation_fn", nn.Tanh))
@@ -283,13 +306,14 @@ def bank_size_for(
     bank_size: int | None,
     bank_memory_mb: float,
     min_size: int,
-    interaction_order: Any = None,
+    interaction_order: Any = DEFAULT_INTERACTION_ORDER,
 ) -> int | None:
     """
     The number of actions in the bank (``resolve_bank_size``), or ``None`` with ``use_action_bank=False``; from the
     basis settings (``check_basis``), before the basis is built.
     """
     n_features, basis_name = check_basis(basis, action_dim, rank, scale_power, interaction_order)
+    interaction_order = basis_interaction_order(basis, action_dim, rank, interaction_order)
     if not check_bool("use_action_bank", use_action_bank):
         if bank_size is not None:
             raise ValueError(f"bank_size={bank_size} was given with use_action_bank=False: there is no bank to size")

@@ -60,6 +60,29 @@ def require_at_least(
             parser.error(f"--{name.replace('_', '-')} must be at least {minimum}, got {getattr(args, name)}")
 
 
+def require_whole_basis_default(parser: argparse.ArgumentParser, env_id: str, overrides: str) -> None:
+    """
+    A usage error for a task of more than ``AUTO_WHOLE_BASIS_MAX_DIM`` action dimensions, where ``overrides`` (a
+    ``policy_kwargs`` without ``interaction_order``) would take the class default's bounded basis
+    (``interaction_order="auto"``) instead of the paper entry's whole one.
+    """
+    import gymnasium as gym
+    import numpy as np
+
+    import sb3_qfunctional.envs  # noqa: F401  (registers the constrained tasks)
+    from sb3_qfunctional.common.bases import AUTO_WHOLE_BASIS_MAX_DIM
+
+    env = gym.make(env_id)
+    action_dim = int(np.prod(env.action_space.shape))
+    env.close()
+    if action_dim > AUTO_WHOLE_BASIS_MAX_DIM:
+        parser.error(
+            f"--env {env_id} has {action_dim} action dimensions: {overrides} leave interaction_order to the class "
+            f"default, which bounds the basis beyond {AUTO_WHOLE_BASIS_MAX_DIM} dimensions, so they would not change "
+            "the paper's whole basis alone"
+        )
+
+
 def add_run_arguments(parser: argparse.ArgumentParser, seeds: int, steps: int, env: str, hyperparams: str = "default") -> None:
     """The options shared by the compare tool and the benchmark scripts built on it."""
     parser.add_argument("--env", default=env)
