@@ -147,15 +147,20 @@ def report_header(title: str, module: str, argv: list[str] | None, jobs: int, ru
         f"Command: `{command_line(module, argv)}`",
         "",
         # The machine as the runs trained on it (their threads, not this process's), as the run records name it
-        f"Machine: {machine_description(threads=TRAINING_THREADS)}; {jobs} training processes at a time, "
-        f"{TRAINING_THREADS} torch threads each; {run_counts(runs)}",
+        f"Machine: {machine_description(threads=TRAINING_THREADS)}; {counted(jobs, 'training process', 'es')} at a time, "
+        f"{counted(TRAINING_THREADS, 'torch thread')} each; {run_counts(runs)}",
     ]
+
+
+def counted(number: int, noun: str, plural: str = "s") -> str:
+    """``number`` and ``noun``, the noun in the plural unless the number is 1: ``counted(2, "torch thread")``."""
+    return f"{number} {noun}{'' if number == 1 else plural}"
 
 
 def run_counts(runs: Sequence[Run]) -> str:
     reused = sum(run.reused for run in runs)
     trained = sum(run.finished and not run.reused for run in runs)
-    text = f"{trained} runs trained by this call, {reused} reused from earlier calls with the same command"
+    text = f"{counted(trained, 'run')} trained by this call, {reused} reused from earlier calls with the same command"
     here = machine_description(dated=False, threads=TRAINING_THREADS)  # compared with the runs' records
     machines = [run.machine.split("; run on ")[0] or "a machine not recorded" for run in runs if run.reused]
     elsewhere = Counter(machine for machine in machines if machine != here)
