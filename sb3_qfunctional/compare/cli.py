@@ -67,13 +67,12 @@ def require_whole_basis_default(parser: argparse.ArgumentParser, env_id: str, ov
     (``interaction_order="auto"``) instead of the paper entry's whole one.
     """
     import gymnasium as gym
-    import numpy as np
 
     import sb3_qfunctional.envs  # noqa: F401  (registers the constrained tasks)
     from sb3_qfunctional.common.bases import AUTO_WHOLE_BASIS_MAX_DIM
 
     env = gym.make(env_id)
-    action_dim = int(np.prod(env.action_space.shape))
+    action_dim = gym.spaces.flatdim(env.action_space)
     env.close()
     if action_dim > AUTO_WHOLE_BASIS_MAX_DIM:
         parser.error(
