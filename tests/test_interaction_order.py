@@ -216,3 +216,23 @@ def test_every_paper_entry_takes_the_papers_whole_basis(algo):
         env.close()
         order = basis_interaction_order(kwargs["basis"], action_dim, kwargs["rank"], kwargs.get("interaction_order", "auto"))
         assert order is None, env_id
+
+
+@pytest.mark.parametrize(("action_dim", "rank", "order"), [(1, 3, 1), (4, 3, 1), (5, 4, 2), (6, 3, 3), (3, 5, 2), (7, 2, 1)])
+def test_the_terms_come_in_the_order_of_the_filtered_combinations(action_dim, rank, order):
+    import itertools
+
+    from sb3_qfunctional.common.bases import total_degree_multi_indices
+
+    expected = []
+    for degree in range(rank + 1):
+        for combo in itertools.combinations_with_replacement(range(action_dim), degree):
+            if len(set(combo)) <= order:
+                expected.append(tuple(combo.count(dim) for dim in range(action_dim)))
+    assert total_degree_multi_indices(action_dim, rank, order) == expected
+
+
+def test_a_large_action_space_gets_the_bounded_default_without_enumerating_the_whole_basis():
+    # d = 1000: the whole rank-3 basis has C(1003, 3) = 167,668,501 terms; its enumeration alone took minutes
+    model = QFunctionalTD3("QFPolicy", QuadraticBandit(action_dim=1000), **FAST)
+    assert model.policy.interaction_order == 1 and model.policy.basis.n_features == 3001

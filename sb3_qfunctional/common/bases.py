@@ -20,8 +20,8 @@ are at most ``AUTO_MAX_TERMS`` (256) of them, else takes the largest order that 
 at ``d = 10-12`` and order 1 from ``d = 13`` (52 terms at Humanoid's ``d = 17``).
 """
 
-import itertools
 import math
+from collections.abc import Iterator
 
 import torch as th
 from torch import nn
@@ -40,16 +40,41 @@ def total_degree_multi_indices(action_dim: int, rank: int, interaction_order: in
     :param interaction_order: keep only those with at most this many non-zero entries (``None``: all)
     :return: the ``C(rank + d, d)`` multi-indices (``n_terms(action_dim, rank, interaction_order)`` of them)
     """
+    max_dims = action_dim if interaction_order is None else interaction_order
     indices = []
     for degree in range(rank + 1):
-        for combo in itertools.combinations_with_replacement(range(action_dim), degree):
-            if interaction_order is not None and len(set(combo)) > interaction_order:
-                continue
+        for combo in _sorted_dimension_tuples(action_dim, degree, max_dims):
             exponents = [0] * action_dim
             for dim in combo:
                 exponents[dim] += 1
             indices.append(tuple(exponents))
     return indices
+
+
+def _sorted_dimension_tuples(action_dim: int, length: int, max_dims: int) -> Iterator[tuple[int, ...]]:
+    """
+    The non-decreasing ``length``-tuples over ``range(action_dim)`` with at most ``max_dims`` distinct entries, in
+    lexicographic order: ``itertools.combinations_with_replacement``'s, less the tuples of more distinct entries,
+    generated without visiting those (at ``d = 5000``, rank 3 and order 1 that is 15,000 tuples instead of ~2e10).
+    """
+    if length == 0:
+        yield ()
+        return
+    prefix = [0] * length
+
+    def extend(position: int, low: int, distinct: int) -> Iterator[tuple[int, ...]]:
+        # the entry at ``position`` is at least ``low`` (the previous one); a new value adds a distinct entry
+        for value in range(low, action_dim if distinct < max_dims or position == 0 else low + 1):
+            prefix[position] = value
+            count = distinct + (position == 0 or value != prefix[position - 1])
+            if count > max_dims:
+                break
+            if position + 1 == length:
+                yield tuple(prefix)
+            else:
+                yield from extend(position + 1, value, count)
+
+    yield from extend(0, 0, 0)
 
 
 def n_terms(action_dim: int, rank: int, interaction_order: int | None = None) -> int:
