@@ -17,7 +17,8 @@ block's self CPU time, with the operators grouped by what they compute (``CATEGO
 The report lists each configuration's largest operators beside the split, so that the grouping can be checked.
 Configurations: QFunctionalTD3 with its class defaults (rank-3 Legendre basis, two [256, 256] critics, 1000
 bootstrap samples), with tanh and no normalisation (the paper's networks) or ReLU and LayerNorm (``relu_layer_norm``,
-issue 39's candidate), at batch 512 and 256, and the latter with ``interaction_order=1`` too;
+issue 39's candidate), at batch 512 and 256, and the latter with ``interaction_order=1`` too, as are both networks at
+batch 512 (the two arms of the Humanoid-v5 screen);
 SAC with RL Zoo's MuJoCo settings (SB3's defaults for what an update costs: batch 256, [256, 256] networks).
 Writes ``update_profile.md`` to ``--output-dir`` (``benchmarks/results``).
 """
@@ -45,6 +46,9 @@ QF_CONFIGURATIONS: dict[str, tuple[type[nn.Module], str | None, int | None, int]
     "QF ReLU+LayerNorm, batch 512": (nn.ReLU, "layer_norm", None, 512),
     "QF ReLU+LayerNorm, batch 256": (nn.ReLU, "layer_norm", None, 256),
     "QF ReLU+LayerNorm, order 1, batch 256": (nn.ReLU, "layer_norm", 1, 256),
+    # the two arms of the Humanoid-v5 screen (humanoid_cost.md's amendment), at the entry's batch
+    "QF tanh, order 1, batch 512": (nn.Tanh, None, 1, 512),
+    "QF ReLU+LayerNorm, order 1, batch 512": (nn.ReLU, "layer_norm", 1, 512),
 }
 SAC_LABEL = "SAC (RL Zoo)"
 #: category -> the operators it holds (self CPU time), besides the optimizers' own ``Optimizer.step#...`` ranges, which
