@@ -78,7 +78,6 @@ def test_policy_quality_smoke(shared_logs, tmp_path):
     assert min(q_functional) > 0.9
     text = report.read_text()
     assert "| qfunctional | 1 |" in text and "3 runs trained by this call" in text
-    assert "2 training processes at a time, 1 torch thread each;" in text  # (--jobs 2, one thread each)
     # TD3 is judged at its actor's own output, in the [-1, 1] scale its critic was trained in
     td3 = Run(Variant("td3", "td3"), 0, shared_logs / "Pendulum-v1_300" / "td3_seed0").load_model("Pendulum-v1")
     obs = th.as_tensor(common.collect_states(td3, "Pendulum-v1", 8, seed=0))
@@ -136,6 +135,7 @@ def test_the_sweeps_baseline_reuses_the_compare_tools_qfunctional_td3_run(tmp_pa
     arguments = ["--smoke", "--sweeps", "bank", "--log-folder", str(tmp_path), "--output-dir", str(tmp_path)]
     text = sweeps.main(arguments).read_text()
     assert "1 run trained by this call, 1 reused" in text  # only legendre_rank3_recomputed was trained
+    assert "2 training processes at a time, 1 torch thread each;" in text  # (--jobs 2, one thread each)
     assert sorted(path.name for path in (tmp_path / "Pendulum-v1_300").glob("*_seed0")) == [
         "legendre_rank3_recomputed_seed0",
         "qfunctional_td3_seed0",
