@@ -63,12 +63,11 @@ def _sorted_dimension_tuples(action_dim: int, length: int, max_dims: int) -> Ite
     prefix = [0] * length
 
     def extend(position: int, low: int, distinct: int) -> Iterator[tuple[int, ...]]:
-        # the entry at ``position`` is at least ``low`` (the previous one); a new value adds a distinct entry
-        for value in range(low, action_dim if distinct < max_dims or position == 0 else low + 1):
+        # the entry at ``position`` is at least ``low`` (the previous one); a value above it adds a distinct entry,
+        # so once there are ``max_dims`` of them only ``low`` itself may follow
+        for value in range(low, action_dim if distinct < max_dims else low + 1):
             prefix[position] = value
-            count = distinct + (position == 0 or value != prefix[position - 1])
-            if count > max_dims:
-                break
+            count = distinct + (position == 0 or value != low)
             if position + 1 == length:
                 yield tuple(prefix)
             else:

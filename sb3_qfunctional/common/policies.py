@@ -259,6 +259,8 @@ class QFunctionalPolicy(FixedCandidates, ConstrainedCandidates, BasePolicy):
         self.basis_arg = basis
         self.rank = rank
         self.scale_power = scale_power
+        #: the order the basis is built with (``"auto"`` resolved, once, here), which ``policy.save`` writes
+        self.interaction_order = basis_interaction_order(basis, self.action_dim, rank, interaction_order)
         # The bank is sized from the basis's closed-form feature count before the basis is built: an oversized basis
         # is a clear error at once, not after seconds of building it.
         size = bank_size_for(
@@ -270,12 +272,9 @@ class QFunctionalPolicy(FixedCandidates, ConstrainedCandidates, BasePolicy):
             bank_size,
             bank_memory_mb,
             check_positive_int("n_action_samples", n_action_samples),
-            interaction_order,
+            self.interaction_order,
         )
-        self.basis = build_basis(basis, self.action_dim, rank, scale_power, interaction_order)
-        #: the order the basis was built with (``"auto"`` resolved), which ``save`` writes: a later rule for ``"auto"``
-        #: cannot change a saved model's basis
-        self.interaction_order = basis_interaction_order(basis, self.action_dim, rank, interaction_order)
+        self.basis = build_basis(basis, self.action_dim, rank, scale_power, self.interaction_order)
         self.net_arch = check_network(net_arch, activation_fn)
         self.activation_fn = activation_fn
         check_normalization(normalization, normalization_kwargs)

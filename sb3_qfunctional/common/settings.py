@@ -312,8 +312,8 @@ def bank_size_for(
     The number of actions in the bank (``resolve_bank_size``), or ``None`` with ``use_action_bank=False``; from the
     basis settings (``check_basis``), before the basis is built.
     """
-    n_features, basis_name = check_basis(basis, action_dim, rank, scale_power, interaction_order)
     interaction_order = basis_interaction_order(basis, action_dim, rank, interaction_order)
+    n_features, basis_name = check_basis(basis, action_dim, rank, scale_power, interaction_order)
     if not check_bool("use_action_bank", use_action_bank):
         if bank_size is not None:
             raise ValueError(f"bank_size={bank_size} was given with use_action_bank=False: there is no bank to size")
