@@ -180,11 +180,14 @@ def test_a_new_users_default_basis_is_bounded_at_d_17_and_saved_resolved(algo, t
     model = algo("QFPolicy", env, **FAST)
     assert model.policy.interaction_order == 1 and model.policy.basis.n_features == 52
     model.save(tmp_path / "model")
-    # the saved order is the resolved one, not "auto": a later rule for "auto" cannot change a saved model's basis
-    assert algo.load(tmp_path / "model").policy_kwargs.get("interaction_order", "absent") in (1, "absent")
+    # a model saves the policy_kwargs it was given, as SB3 does (none here): load resolves "auto" again
+    assert algo.load(tmp_path / "model").policy_kwargs == {}
     loaded = algo.load(tmp_path / "model", env=model.get_env())
     assert loaded.policy.interaction_order == 1 and loaded.policy.basis.n_features == 52
-    assert loaded.policy._get_constructor_parameters()["interaction_order"] == 1
+    # the policy's own save records the resolved order, not "auto"
+    model.policy.save(tmp_path / "policy")
+    assert th.load(tmp_path / "policy", weights_only=False)["data"]["interaction_order"] == 1
+    assert type(model.policy).load(tmp_path / "policy").basis.n_features == 52
     whole = algo("QFPolicy", env, policy_kwargs=dict(interaction_order=None, bank_size=2000), **FAST)
     assert whole.policy.interaction_order is None and whole.policy.basis.n_features == 1140
     small = algo("QFPolicy", QuadraticBandit(action_dim=6), **FAST)
