@@ -193,6 +193,35 @@ def test_a_run_s_settings_hash_only_the_yaml_entry_it_trains_with(tmp_path):
     assert yaml_entry_digest(tmp_path / "absent.yml", "Hopper-v5") == "none"
 
 
+def test_runs_of_an_entry_changed_since_are_reported_from_the_archive_and_never_trained(tmp_path, monkeypatch):
+    from sb3_qfunctional.compare import runs as runs_module
+
+    archive = tmp_path / "runs"
+    arguments = dict(env_id="Pendulum-v1", seeds=1, steps=200, eval_freq=100, eval_episodes=1, archive_folder=archive)
+    params = ("learning_starts:100", "batch_size:32")
+    first = run_all(variants=[Variant("td3", "td3", params)], log_folder=tmp_path / "logs", **arguments)[0]
+    trained_with = first.settings["yaml_entry_sha256"]
+    monkeypatch.setattr(runs_module, "yaml_entry_digest", lambda *_: "feedfacefeedface")  # the entry is edited
+    now = run_all(variants=[Variant("td3", "td3", params)], log_folder=tmp_path / "new", train=False, **arguments)[0]
+    assert now.returncode is None  # the entry as it is now has no finished run
+    # the earlier entry's runs, under its digest: from the archive, though the log folder holds a run of other settings
+    (tmp_path / "logs" / "Pendulum-v1_200" / "td3_seed0" / "run.json").write_text(
+        json.dumps({**json.loads((first.folder / "run.json").read_text()), "settings": now.settings})
+    )
+    before = Variant("td3_before", "td3", params, folder="td3", archived_entry=trained_with)
+    reused = run_all(variants=[before], log_folder=tmp_path / "logs", **arguments)[0]
+    assert reused.archived and reused.archive == first.archive and reused.cpu_seconds == first.cpu_seconds
+    np.testing.assert_array_equal(reused.evaluations("Pendulum-v1")[1], first.evaluations("Pendulum-v1")[1])
+    # one the archive lacks is not trained: the entry it names is gone
+    lost = Variant("td3_lost", "td3", params, archived_entry="0123456789abcdef")
+    missing = run_all(variants=[lost], log_folder=tmp_path / "logs", **arguments)[0]
+    assert missing.returncode is None and not missing.folder.exists()
+    assert "not trainable (their YAML entry has changed since): td3_lost seed 0" in " ".join(unfinished_lines([missing]))
+    assert "Not run yet" not in " ".join(unfinished_lines([missing]))
+    with pytest.raises(ValueError, match="16 hex digits"):
+        Variant("td3_bad", "td3", archived_entry="not-a-digest")
+
+
 def test_the_default_archive_folder_is_not_git_ignored():
     """The archive is committed with the results: a .gitignore rule that hides it loses every run with the machine."""
     root = Path(__file__).resolve().parents[1]

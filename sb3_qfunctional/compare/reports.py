@@ -109,9 +109,14 @@ def _speed_text(speed: float) -> str:
 def unfinished_lines(runs: Sequence[Run]) -> list[str]:
     """Report lines for the runs not run yet, those stopped by a signal, and those that failed (with their stderr)."""
     lines = []
-    not_run = [f"{run.variant.label} seed {run.seed}" for run in runs if run.returncode is None]
+    not_run = [
+        f"{run.variant.label} seed {run.seed}" for run in runs if run.returncode is None and not run.variant.archived_entry
+    ]
     if not_run:
         lines += ["", f"Not run yet: {', '.join(not_run)}."]
+    gone = [f"{run.variant.label} seed {run.seed}" for run in runs if run.returncode is None and run.variant.archived_entry]
+    if gone:
+        lines += ["", f"Not in the archive, and not trainable (their YAML entry has changed since): {', '.join(gone)}."]
     stopped = [(run, run.returncode) for run in runs if run.returncode is not None and run.returncode < 0]
     if stopped:
         names = ", ".join(f"{run.variant.label} seed {run.seed} ({signal.Signals(-code).name})" for run, code in stopped)

@@ -44,6 +44,10 @@ class Variant:
         the same algorithm and overrides under different labels share their runs by naming the same folder
     :param hyperparams: which of this package's hyperparameter sets (``sb3_qfunctional.zoo.HYPERPARAMS_SETS``) the
         YAML file comes from
+    :param archived_entry: for runs trained with an earlier version of the YAML entry: that entry's
+        ``yaml_entry_sha256`` (16 hex digits, from the runs' archived ``run.json``). The variant's runs are then taken
+        from the archive only, under that digest, and never trained (the entry they name is gone); ``""``: the
+        entry as it is now
     """
 
     label: str
@@ -51,11 +55,16 @@ class Variant:
     params: tuple[str, ...] = ()
     folder: str = ""
     hyperparams: str = "default"
+    archived_entry: str = ""
 
     def __post_init__(self) -> None:
         for name in (self.label, self.folder or self.label):
             if not name or not all(char.isalnum() or char in "_-." for char in name):
                 raise ValueError(f"Variant label and folder must be letters, digits, '_', '-' or '.', got {name!r}")
+        if self.archived_entry and not (
+            len(self.archived_entry) == 16 and all(char in "0123456789abcdef" for char in self.archived_entry)
+        ):
+            raise ValueError(f"archived_entry must be a yaml_entry_sha256 (16 hex digits), got {self.archived_entry!r}")
         self.yaml_file()  # an unknown hyperparameter set is an error here, not in the zoo process
 
     def yaml_file(self) -> Path:
@@ -156,6 +165,9 @@ class Run:
         error rather than something to delete. Where the folder holds no finished run, the archive's run of the same
         command and settings is taken instead (``archived``); a finished run that the archive lacks is archived.
         """
+        if self.variant.archived_entry:  # its log folder may hold a run of the entry as it is now: only the archive
+            self._load_archived()
+            return
         record = _read_record(self.folder)
         if not record or record.get("returncode") != 0:
             if self._load_archived():
@@ -231,7 +243,7 @@ class Run:
         that adding or editing another env's entry leaves finished runs reusable.
         """
         return {
-            "yaml_entry_sha256": yaml_entry_digest(self.variant.yaml_file(), self.env_id),
+            "yaml_entry_sha256": self.variant.archived_entry or yaml_entry_digest(self.variant.yaml_file(), self.env_id),
             "sb3_qfunctional": training_version(self.variant.algo),
         }
 
@@ -509,7 +521,11 @@ def run_all(
             if not rerun:
                 run.load_record()
             runs.append(run)
-    pending = [run for run in runs if not run.finished and (only is None or run.variant.label in only)]
+    pending = [
+        run
+        for run in runs
+        if not run.finished and not run.variant.archived_entry and (only is None or run.variant.label in only)
+    ]
     stop_file = root / "STOP"
     if train and pending and stop_file.exists():
         print(f"{stop_file} exists: no new runs start (delete it to train)", file=sys.stderr)
