@@ -146,7 +146,9 @@ CHOSEN_BY_TASK = {
     "Ant-v5": "multiscale_warmup_fourier",
     "Pendulum-v1": CHOSEN,  # its recheck found relu_layer_norm not worse (ablations_Pendulum-v1_20k.md)
     "LunarLanderContinuous-v3": "lr1e-3_ls5k",
-    "Humanoid-v5": "order1",  # the rule of humanoid_cost.md (issue 40), fixed before any Humanoid-v5 run
+    # the rule of humanoid_cost.md (issue 40) fixed order1 before any Humanoid-v5 run; its amendment of 2026-12-25
+    # screened this against it on seeds 100-101 (ablations_Humanoid-v5_100k.md)
+    "Humanoid-v5": "relu_layer_norm_order1",
 }
 CHOSEN_TASKS = tuple(CHOSEN_BY_TASK)
 #: The variants the per-task rule chooses among.

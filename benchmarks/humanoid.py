@@ -9,7 +9,10 @@ resumable and lockable; a run killed at the end of a session resumes from its la
 added across the pieces): this package's ``hyperparams/qfunctional_td3.yml`` Humanoid-v5 entry (the recommended
 configuration for d = 17, ``variant`` ``chosen``) and the ``td3.yml`` / ``sac.yml`` Humanoid-v5 entries (RL Zoo's
 -v4 ones on the -v5 id, ``variant`` ``zoo``). ``--with-paper`` adds ``QFunctionalTD3`` with the paper's Humanoid
-settings (the whole rank-3 basis, 1140 features, batch 512: ``variant`` ``paper``). Seeds 0-2 by default
+settings (the whole rank-3 basis, 1140 features, batch 512: ``variant`` ``paper``). ``qfunctional_td3_tanh``
+(``variant`` ``first_rule``) is the configuration the study's first rule fixed (``humanoid_cost.md``: tanh networks,
+``interaction_order=1``), which the entry held until its amendment's screen replaced it: its runs come from the
+archive only (``Variant.archived_entry``), under the entry they were trained with. Seeds 0-2 by default
 (``--seeds 5`` where the intervals overlap); deterministic evaluation every 10k steps (``--eval-freq``) over 10
 episodes, each with a checkpoint; final = last evaluation.
 
@@ -28,6 +31,8 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import (
+    CHOSEN,
+    Entry,
     add_study_arguments,
     check_study_arguments,
     cpu_budget_lines,
@@ -45,10 +50,15 @@ from sb3_qfunctional.compare.reports import (
     unfinished_lines,
     write_report,
 )
+from sb3_qfunctional.compare.runs import Variant
 from sb3_qfunctional.compare.statistics import iqm_with_ci, summarise
 
 TASK = "Humanoid-v5"
 CSV_COLUMNS = "env,algo,variant,seed,steps,final_return"
+#: The Humanoid-v5 entry of ``hyperparams/qfunctional_td3.yml`` before the amendment of 2026-12-25 (its
+#: ``yaml_entry_sha256``, as the archived runs of it record it)
+FIRST_RULE_ENTRY = "4e71eda0abf7c7b0"
+FIRST_RULE = Entry(Variant("qfunctional_td3_tanh", CHOSEN, folder=CHOSEN, archived_entry=FIRST_RULE_ENTRY), "first_rule")
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -59,7 +69,7 @@ def main(argv: list[str] | None = None) -> Path:
     add_study_arguments(parser, cpu_budget_minutes=60.0)
     args = parser.parse_args(argv)
     check_study_arguments(parser, args)
-    table = entries(args.with_paper)
+    table = [*entries(args.with_paper), FIRST_RULE]
     kinds = {entry.variant.label: entry.kind for entry in table}
     runs = run_from_args(args, [entry.variant for entry in table], only=args.only)
     summary = summarise(runs, args.env, args.steps)
@@ -79,7 +89,9 @@ def main(argv: list[str] | None = None) -> Path:
         *report_header(title, "benchmarks.humanoid", argv, args.jobs, runs),
         "",
         "Settings: this package's default `hyperparams/{algo}.yml`: the recommended Q-functional configuration for "
-        "this task, and RL Zoo's own tuned `td3.yml` and `sac.yml` entries (its -v4 entry on the -v5 id)"
+        "this task, and RL Zoo's own tuned `td3.yml` and `sac.yml` entries (its -v4 entry on the -v5 id); "
+        f"{FIRST_RULE.variant.label}: the `qfunctional_td3.yml` entry as the study's first rule fixed it (tanh networks, "
+        f"yaml_entry_sha256 {FIRST_RULE_ENTRY}), from the archive"
         + (", and `hyperparams/paper/qfunctional_td3.yml` for qfunctional_td3_paper" if args.with_paper else "")
         + f". The same {args.steps}-step budget for every algorithm. Deterministic evaluation every {args.eval_freq} "
         f"steps over {args.eval_episodes} episodes; final = last evaluation.",

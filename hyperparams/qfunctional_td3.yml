@@ -13,8 +13,9 @@
 #   `multiscale_warmup_fourier`, that is lr1e-3_ls5k with the rank-3 Fourier basis, multiscale candidates and a
 #   multiscale random warm-up (benchmarks/results/ablations_Ant-v5_100k.md); issue 39's amendment of 2026-12-24
 #   04:50 UTC keeps it.
-# - Humanoid-v5 takes the configuration its study's rule fixed before any run (`order1`: lr1e-3_ls5k with
-#   interaction_order=1, benchmarks/results/humanoid_cost.md).
+# - Humanoid-v5 takes `relu_layer_norm_order1` (relu_layer_norm with interaction_order=1), by the amendment of
+#   2026-12-25 to its study's rule (benchmarks/results/humanoid_cost.md), after the rule's first configuration
+#   (`order1`: lr1e-3_ls5k with interaction_order=1, tanh networks).
 # The constrained tasks at the end keep the paper's settings.
 # The paper's settings (QFunctionalTD3, the TD3 analogue: two critics, the target is the mean of the top 1 % = 10 of
 # 1000 samples). Numbers: the paper's Table 2 (Q-functional benchmark settings) and the authors' configuration file:
@@ -175,7 +176,9 @@ Ant-v5:
 # Humanoid-v5 (d = 17): the rule of benchmarks/results/humanoid_cost.md, written before any Humanoid-v5 run: the
 # class defaults (lr1e-3_ls5k) with the rank-3 Legendre basis cut to its additive terms (interaction_order=1, 52
 # features against 1140), the largest order whose update at batch 512 is nearest SAC's; the rule's target, at most
-# SAC's, is missed there (1.06x, measured under load: basis_cost.md).
+# SAC's, is missed there (1.06x, measured under load: basis_cost.md). Its amendment of 2026-12-25 (same file, written
+# before its runs) screened ReLU and LayerNorm after each hidden layer against it on seeds 100-101, and they passed
+# its bar (at least 10 % above on the mean): ablations_Humanoid-v5_100k.md.
 Humanoid-v5:
   n_timesteps: 2000000
   policy: 'QFPolicy'
@@ -195,7 +198,7 @@ Humanoid-v5:
     - gymnasium.wrappers.ClipReward:
         min_reward: -20
         max_reward: 20
-  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.Tanh, n_critics=2, interaction_order=1)"
+  policy_kwargs: "dict(basis='legendre', rank=3, net_arch=[256, 256], activation_fn=nn.ReLU, n_critics=2, normalization='layer_norm', interaction_order=1)"
 
 HalfCheetah-v5:
   n_timesteps: 1000000

@@ -146,6 +146,8 @@ def test_humanoid_smoke_writes_the_issue_columns_and_both_curves(tmp_path):
     assert all(-2000 < float(row["final_return"]) <= 0 for row in rows)  # Pendulum's range
     for label in ("qfunctional_td3", "td3", "sac", "qfunctional_td3_paper"):
         assert f"| {label} | 1 |" in text  # one finished seed each in the results table
+    # the first rule's runs exist for Humanoid-v5 only, in the archive: none here, and none trained
+    assert "not trainable (their YAML entry has changed since): qfunctional_td3_tanh seed 0" in text
     assert "## Return at an equal CPU budget of 30 CPU-minutes" in text and "measured (1)" in text
     assert (tmp_path / "humanoid.png").stat().st_size > 10_000
     for bad in (["--hyperparams", "paper"], ["--cpu-budget-minutes", "0"]):

@@ -101,14 +101,21 @@ def test_the_archived_baseline_runs_are_still_found():
 def test_the_archived_qfunctional_runs_of_this_training_version_are_still_found():
     """
     Until ``TRAINING_VERSION`` is bumped, the Q-functionals' archived runs keep their keys too, except those whose
-    YAML entry changed since: Ant-v5 seed 0 of the sample-efficiency study (before 0.2.0), and that study's seeds 0-4
-    on the three tasks whose shipped entries took issue 39's choice (their study is trained again with them).
+    YAML entry changed since: Ant-v5 seed 0 of the sample-efficiency study (before 0.2.0), that study's seeds 0-4
+    on the three tasks whose shipped entries took issue 39's choice (their study is trained again with them), and the
+    Humanoid-v5 study's seeds 0-2 of its first rule, which ``benchmarks.humanoid`` reports under the entry they were
+    trained with (``FIRST_RULE``).
     """
+    from benchmarks.humanoid import FIRST_RULE_ENTRY
+
     entry_changed = (
         "Ant-v5_100000/qfunctional_td3_seed0-",
         *(f"{task}_100000/qfunctional_td3_seed{seed}-" for task in ("Hopper-v5", "Walker2d-v5", "HalfCheetah-v5")
           for seed in range(5)),
+        *(f"Humanoid-v5_100000/qfunctional_td3_seed{seed}-" for seed in range(3)),
     )  # fmt: skip
+    first_rule = [record for folder, record in archived_records() if name(folder).startswith(entry_changed[-3:])]
+    assert len(first_rule) == 3 and {record["settings"]["yaml_entry_sha256"] for record in first_rule} == {FIRST_RULE_ENTRY}
     records = [
         (folder, record)
         for folder, record in archived_records()
