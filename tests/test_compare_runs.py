@@ -273,3 +273,38 @@ def test_a_variant_trains_with_the_yaml_file_of_its_hyperparameter_set(tmp_path)
     assert "--conf-file" not in train_command("Pendulum-v1", Variant("ppo", "ppo"), 0, 100, 10, 1, tmp_path)
     with pytest.raises(ValueError, match="Unknown hyperparameter set"):
         Variant("td3", "td3", hyperparams="tuned")
+
+
+def test_a_resumed_run_records_every_resume_even_those_of_attempts_killed_with_the_tool(tmp_path, monkeypatch):
+    """Attempt 1 was killed, attempt 2 resumed at 150 and was killed with the tool (no run.json), attempt 3 resumes."""
+    import sys
+
+    from sb3_qfunctional.compare import runs
+    from sb3_qfunctional.zoo.run_identity import run_identity
+
+    variant = Variant("qf", "qfunctional_td3", ("learning_starts:100",))
+    run = Run(variant, 0, tmp_path / "qf_seed0")
+    run.command = train_command("Pendulum-v1", variant, 0, 1200, 300, 1, run.folder, save_freq=300)
+    arguments = run.command[4:]
+    checkpoint = run.folder / "qfunctional_td3" / "Pendulum-v1_1" / "checkpoint_300"
+    checkpoint.mkdir(parents=True)
+    state = {"num_timesteps": 300, "files": [], "cpu_seconds": 7.0, "wall_seconds": 9.0}
+    metadata = run_identity(arguments, arguments[arguments.index("--conf-file") + 1], "Pendulum-v1")
+    (checkpoint / "state.json").write_text(json.dumps({**state, "metadata": metadata}))
+    (run.folder / "stderr.txt").write_text(f"a warning\n{runs.RESUME_MARKER.format(150)}\nanother line\n")
+    started, popen = [], subprocess.Popen
+
+    def zoo(command, **kwargs):  # the zoo's training process, as if killed again at once (its checkpoint left)
+        if command != run.command:  # the machine description's own calls
+            return popen(command, **kwargs)
+        started.append(command)
+        return popen([sys.executable, "-c", "pass"], **kwargs)
+
+    monkeypatch.setattr(runs.subprocess, "Popen", zoo)
+    run.returncode = -9
+    runs._train(run)
+    record = json.loads((run.folder / "run.json").read_text())
+    assert started == [run.command] and record["resumed_at_steps"] == [150, 300]
+    assert record["cpu_seconds"] >= 7.0 and record["returncode"] < 0  # not finished: the checkpoint is still there
+    assert runs.earlier_resumes(run.folder) == [150, 300]  # this attempt's marker, for the next one
+    assert runs.earlier_resumes(tmp_path / "missing") == []

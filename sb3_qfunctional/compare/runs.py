@@ -9,6 +9,7 @@ import datetime
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -403,6 +404,24 @@ def resumable_checkpoint(run: Run) -> Checkpoint | None:
     return checkpoint if resumable(checkpoint, run_identity(arguments, config, run.env_id)) else None
 
 
+#: The line a resumed attempt writes to the run's ``stderr.txt`` (appended to across attempts) before it starts
+RESUME_MARKER = "--- resumed at step {} ---"
+
+
+def earlier_resumes(folder: Path) -> list[int]:
+    """
+    The steps at which the earlier attempts of the run in ``folder`` resumed, from the markers in its ``stderr.txt``,
+    oldest first. Not from its ``run.json``: an attempt killed with the tool that started it writes none, so the record
+    would lose the resumes before it.
+    """
+    pattern = re.compile(re.escape(RESUME_MARKER).replace(r"\{\}", r"(\d+)"))
+    try:
+        lines = (folder / "stderr.txt").read_text(errors="replace").splitlines()
+    except OSError:
+        return []
+    return [int(match.group(1)) for line in lines if (match := pattern.fullmatch(line))]
+
+
 def _libraries_changed(at_start: dict[str, str]) -> dict[str, dict[str, list[str]]]:
     """
     ``{"libraries_changed_during_run": {name: [at start, at end]}}`` for the libraries installed anew while the run
@@ -427,7 +446,7 @@ def _train(run: Run, resume: bool = True) -> Run:
         run.folder.mkdir(parents=True)
     else:
         previous_attempts = {
-            "resumed_at_steps": [*_read_record(run.folder).get("resumed_at_steps", []), checkpoint.num_timesteps],
+            "resumed_at_steps": [*earlier_resumes(run.folder), checkpoint.num_timesteps],
             "cpu_seconds": checkpoint.state["cpu_seconds"],
             "wall_seconds": checkpoint.state["wall_seconds"],
         }
@@ -437,7 +456,7 @@ def _train(run: Run, resume: bool = True) -> Run:
     start = time.perf_counter()
     with open(run.folder / "stdout.txt", mode) as stdout, open(run.folder / "stderr.txt", mode) as stderr:
         if checkpoint is not None:
-            print(f"--- resumed at step {checkpoint.num_timesteps} ---", file=stderr, flush=True)
+            print(RESUME_MARKER.format(checkpoint.num_timesteps), file=stderr, flush=True)
         process = subprocess.Popen(run.command, env=environment, stdout=stdout, stderr=stderr)
         _, status, usage = os.wait4(process.pid, 0)  # wait4: the child's CPU time comes with its exit status
     process.returncode = run.returncode = os.waitstatus_to_exitcode(status)
