@@ -103,8 +103,8 @@ def test_the_archived_qfunctional_runs_of_this_training_version_are_still_found(
     Until ``TRAINING_VERSION`` is bumped, the Q-functionals' archived runs keep their keys too, except those whose
     YAML entry changed since: Ant-v5 seed 0 of the sample-efficiency study (before 0.2.0), that study's seeds 0-4
     on the three tasks whose shipped entries took issue 39's choice (their study is trained again with them), and the
-    Humanoid-v5 study's seeds 0-2 of its first rule, which ``benchmarks.humanoid`` reports under the entry they were
-    trained with (``FIRST_RULE``).
+    Humanoid-v5 study's seeds 0-2 of its first rule (not the shipped entry's runs of those seeds, archived beside
+    them), which ``benchmarks.humanoid`` reports under the entry they were trained with (``FIRST_RULE``).
     """
     from benchmarks.humanoid import FIRST_RULE_ENTRY
 
@@ -114,8 +114,12 @@ def test_the_archived_qfunctional_runs_of_this_training_version_are_still_found(
           for seed in range(5)),
         *(f"Humanoid-v5_100000/qfunctional_td3_seed{seed}-" for seed in range(3)),
     )  # fmt: skip
-    first_rule = [record for folder, record in archived_records() if name(folder).startswith(entry_changed[-3:])]
-    assert len(first_rule) == 3 and {record["settings"]["yaml_entry_sha256"] for record in first_rule} == {FIRST_RULE_ENTRY}
+    # the first rule's runs carry its entry, one per seed; the shipped entry's runs of those seeds are found as they are
+    humanoid = [(folder, record) for folder, record in archived_records() if name(folder).startswith(entry_changed[-3:])]
+    first_rule = [folder for folder, record in humanoid if record["settings"]["yaml_entry_sha256"] == FIRST_RULE_ENTRY]
+    assert sorted(folder.name.split("-")[0] for folder in first_rule) == [f"qfunctional_td3_seed{seed}" for seed in range(3)]
+    shipped = [(folder, record) for folder, record in humanoid if folder not in first_rule]
+    assert [name(folder) for folder, record in shipped if settings_now(record) != record["settings"]] == []
     records = [
         (folder, record)
         for folder, record in archived_records()
